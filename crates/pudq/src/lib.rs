@@ -64,7 +64,11 @@ impl Pudq {
         let [x0, x1, x2, x3] = [self.0[0], self.0[1], self.0[2], self.0[3]];
         // t = 2 R_phi^T x_d (eq. 80); R_phi^T = [[x0, -x1], [x1, x0]] for a unit real part.
         let n2 = x0 * x0 + x1 * x1;
-        let (a, b) = if n2 > 0.0 { (x0 / n2, x1 / n2) } else { (1.0, 0.0) };
+        let (a, b) = if n2 > 0.0 {
+            (x0 / n2, x1 / n2)
+        } else {
+            (1.0, 0.0)
+        };
         Pose2::new(
             2.0 * (a * x2 - b * x3),
             2.0 * (b * x2 + a * x3),

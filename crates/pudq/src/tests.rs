@@ -52,17 +52,41 @@ fn group_axioms_on_random_elements() {
     let mut rng = StdRng::seed_from_u64(1);
     let id = Pudq::identity();
     for _ in 0..200 {
-        let (a, b, c) = (random_pudq(&mut rng), random_pudq(&mut rng), random_pudq(&mut rng));
+        let (a, b, c) = (
+            random_pudq(&mut rng),
+            random_pudq(&mut rng),
+            random_pudq(&mut rng),
+        );
         assert_vec_close(
             a.compose(&b).compose(&c).0.as_slice(),
             a.compose(&b.compose(&c)).0.as_slice(),
             1e-12,
             "associativity",
         );
-        assert_vec_close(a.compose(&id).0.as_slice(), a.0.as_slice(), 0.0, "right identity");
-        assert_vec_close(id.compose(&a).0.as_slice(), a.0.as_slice(), 0.0, "left identity");
-        assert_vec_close(a.compose(&a.inverse()).0.as_slice(), id.0.as_slice(), 1e-14, "inverse");
-        assert_vec_close(a.inverse().compose(&a).0.as_slice(), id.0.as_slice(), 1e-14, "inverse");
+        assert_vec_close(
+            a.compose(&id).0.as_slice(),
+            a.0.as_slice(),
+            0.0,
+            "right identity",
+        );
+        assert_vec_close(
+            id.compose(&a).0.as_slice(),
+            a.0.as_slice(),
+            0.0,
+            "left identity",
+        );
+        assert_vec_close(
+            a.compose(&a.inverse()).0.as_slice(),
+            id.0.as_slice(),
+            1e-14,
+            "inverse",
+        );
+        assert_vec_close(
+            a.inverse().compose(&a).0.as_slice(),
+            id.0.as_slice(),
+            1e-14,
+            "inverse",
+        );
         // Closure: the product stays on M (eq. 39).
         assert!(a.compose(&b).constraint_residual().abs() < 1e-14);
         // Q_L and Q_R agree (eq. 36).
@@ -82,7 +106,12 @@ fn composition_agrees_with_se2_matrix_products() {
         let (p, q) = (random_pose(&mut rng), random_pose(&mut rng));
         let product = Pose2::from_matrix(&(p.to_matrix() * q.to_matrix()));
         let via_pudq = Pudq::from_pose(&p).compose(&Pudq::from_pose(&q)).to_pose();
-        assert_vec_close(&[via_pudq.x, via_pudq.y], &[product.x, product.y], 1e-12, "t");
+        assert_vec_close(
+            &[via_pudq.x, via_pudq.y],
+            &[product.x, product.y],
+            1e-12,
+            "t",
+        );
         assert!(wrap_angle(via_pudq.theta - product.theta).abs() < 1e-12);
         let inv = Pudq::from_pose(&p).inverse().to_pose();
         let minv = Pose2::from_matrix(&p.to_matrix().try_inverse().unwrap());
@@ -98,11 +127,18 @@ fn pose_round_trip_including_pi() {
         let p = Pose2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), th);
         let q = Pudq::from_pose(&p).to_pose();
         assert_vec_close(&[q.x, q.y], &[p.x, p.y], 1e-12, "translation");
-        assert!(wrap_angle(q.theta - p.theta).abs() < 1e-12, "{th} -> {}", q.theta);
+        assert!(
+            wrap_angle(q.theta - p.theta).abs() < 1e-12,
+            "{th} -> {}",
+            q.theta
+        );
         assert!(q.theta > -PI && q.theta <= PI);
     }
     // Exactly pi stays pi (not -pi).
-    assert_eq!(Pudq::from_pose(&Pose2::new(0.0, 0.0, PI)).to_pose().theta, PI);
+    assert_eq!(
+        Pudq::from_pose(&Pose2::new(0.0, 0.0, PI)).to_pose().theta,
+        PI
+    );
 }
 
 #[test]
@@ -118,8 +154,17 @@ fn exp_log_inverse_each_other() {
             let back = Pudq::exp(&x.log());
             assert_vec_close(back.0.as_slice(), x.0.as_slice(), 1e-12, "Exp(Log(x))");
             // Tangent vectors with half-angle in (-pi/2, pi/2].
-            let v = Vector3::new(th / 2.0, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
-            assert_vec_close(Pudq::exp(&v).log().as_slice(), v.as_slice(), 1e-12, "Log(Exp(v))");
+            let v = Vector3::new(
+                th / 2.0,
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            );
+            assert_vec_close(
+                Pudq::exp(&v).log().as_slice(),
+                v.as_slice(),
+                1e-12,
+                "Log(Exp(v))",
+            );
         }
     }
 }
@@ -130,8 +175,18 @@ fn log_is_odd_under_the_double_cover() {
     for _ in 0..100 {
         let x = random_pudq(&mut rng);
         let neg = Pudq(-x.0);
-        assert_vec_close(neg.log().as_slice(), (-x.log()).as_slice(), 1e-13, "Log(-x)");
-        assert_vec_close(x.inverse().log().as_slice(), (-x.log()).as_slice(), 1e-13, "Log(x^-1)");
+        assert_vec_close(
+            neg.log().as_slice(),
+            (-x.log()).as_slice(),
+            1e-13,
+            "Log(-x)",
+        );
+        assert_vec_close(
+            x.inverse().log().as_slice(),
+            (-x.log()).as_slice(),
+            1e-13,
+            "Log(x^-1)",
+        );
     }
 }
 
@@ -204,10 +259,17 @@ fn covariance_and_information_conversions_are_consistent() {
         let ep = euclidean_to_pudq_cov(&s, th);
         assert!((pudq_to_euclidean_cov(&ep, th).unwrap() - s).norm() < 1e-10);
         let eo = euclidean_to_pudq_info(&s.try_inverse().unwrap(), th).unwrap();
-        assert!((eo * ep - Matrix3::identity()).norm() < 1e-8, "eq. 86 is the inverse of eq. 85");
+        assert!(
+            (eo * ep - Matrix3::identity()).norm() < 1e-8,
+            "eq. 86 is the inverse of eq. 85"
+        );
         assert!((pudq_to_euclidean_info(&eo, th) - s.try_inverse().unwrap()).norm() < 1e-8);
         // Quadratic forms agree: x_e^T Omega_e x_e = v_p^T Omega_p v_p with v_p = 1/2 B M_p x_e.
-        let xe = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.3);
+        let xe = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            0.3,
+        );
         let vp = 0.5 * b_matrix() * m_p(th) * xe;
         let oe = s.try_inverse().unwrap();
         let lhs = (xe.transpose() * oe * xe)[0];
@@ -268,12 +330,20 @@ fn pointwise_exp_and_log() {
             y = Pudq(-y.0);
         }
         let v = x.log_at(&y);
-        assert!((x.0[0] * v[0] + x.0[1] * v[1]).abs() < 1e-12, "Log_x(y) is tangent at x");
+        assert!(
+            (x.0[0] * v[0] + x.0[1] * v[1]).abs() < 1e-12,
+            "Log_x(y) is tangent at x"
+        );
         assert_same_pose(&x.exp_at(&v), &y, 1e-10);
         // Exp_x is a retraction: Exp_x(0) = x and d/dt Exp_x(t v)|0 = v.
         let xi = Vector3::new(0.2, -0.5, 0.8);
         let u = x.tangent_basis() * xi;
-        assert_vec_close(x.exp_at(&Vector4::zeros()).0.as_slice(), x.0.as_slice(), 0.0, "Exp_x(0)");
+        assert_vec_close(
+            x.exp_at(&Vector4::zeros()).0.as_slice(),
+            x.0.as_slice(),
+            0.0,
+            "Exp_x(0)",
+        );
         let h = 1e-6;
         let d = (x.exp_at(&(u * h)).0 - x.exp_at(&(-u * h)).0) / (2.0 * h);
         assert_vec_close(d.as_slice(), u.as_slice(), 1e-8, "D Exp_x(0)");
@@ -297,7 +367,13 @@ fn scalar_helpers_are_stable() {
     }
     // Continuity of the derivative at the series switch.
     assert!((inv_sinc_derivative(0.02 - 1e-12) - inv_sinc_derivative(0.02 + 1e-12)).abs() < 1e-11);
-    for (a, w) in [(PI, PI), (-PI, PI), (3.0 * PI, PI), (-3.5 * PI, 0.5 * PI), (7.0, 7.0 - 2.0 * PI)] {
+    for (a, w) in [
+        (PI, PI),
+        (-PI, PI),
+        (3.0 * PI, PI),
+        (-3.5 * PI, 0.5 * PI),
+        (7.0, 7.0 - 2.0 * PI),
+    ] {
         assert!((wrap_angle(a) - w).abs() < 1e-12, "{a}");
     }
 }

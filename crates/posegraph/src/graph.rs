@@ -1,0 +1,178 @@
+//! Pose-graph types: vertices with ids and poses, edges with relative measurements and 3x3 information.
+
+use crate::error::GraphError;
+use nalgebra::Matrix3;
+use pudq::Pose2;
+use std::collections::BTreeMap;
+
+/// A vertex: its id in the file and its pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Vertex {
+    /// The id as written in the file (ids may be non-contiguous).
+    pub id: i64,
+    /// The pose (for a noisy input file: the initial guess it carries).
+    pub pose: Pose2,
+}
+
+/// An edge `(i, j)`: the measurement of `x_j` in the frame of `x_i`, `z_ij = x_i^-1 x_j`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Edge {
+    /// Index (not id) of the source vertex.
+    pub i: usize,
+    /// Index (not id) of the target vertex.
+    pub j: usize,
+    /// The measured relative pose.
+    pub measurement: Pose2,
+    /// Information matrix in `(x, y, theta)` order, symmetric positive definite.
+    pub information: Matrix3<f64>,
+}
+
+/// A planar pose graph. Vertices are sorted by id; edges refer to vertex indices.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PoseGraph {
+    /// Vertices, sorted by id.
+    pub vertices: Vec<Vertex>,
+    /// Edges in file order (parallel edges, i.e. several measurements of one pair, are kept).
+    pub edges: Vec<Edge>,
+    /// Indices of vertices named by `FIX` lines.
+    pub fixed: Vec<usize>,
+    /// Lines skipped because of unknown tags (only with `skip_unknown`), counted per tag.
+    pub skipped_lines: BTreeMap<String, usize>,
+}
+
+impl PoseGraph {
+    /// Number of vertices `N`.
+    pub fn num_vertices(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// Number of edges `M`.
+    pub fn num_edges(&self) -> usize {
+        self.edges.len()
+    }
+
+    /// The vertex poses in index order.
+    pub fn poses(&self) -> Vec<Pose2> {
+        self.vertices.iter().map(|v| v.pose).collect()
+    }
+
+    /// A copy of this graph with the vertex poses replaced (e.g. an estimate, to be written as g2o).
+    pub fn with_poses(&self, poses: &[Pose2]) -> PoseGraph {
+        assert_eq!(poses.len(), self.vertices.len(), "one pose per vertex");
+        let mut g = self.clone();
+        for (v, p) in g.vertices.iter_mut().zip(poses) {
+            v.pose = *p;
+        }
+        g
+    }
+
+    /// Index of the vertex with this id.
+    pub fn index_of(&self, id: i64) -> Option<usize> {
+        self.vertices.binary_search_by_key(&id, |v| v.id).ok()
+    }
+
+    /// The gauge vertex: the first `FIX` vertex, else index 0 (the smallest id).
+    pub fn anchor(&self) -> usize {
+        self.fixed.first().copied().unwrap_or(0)
+    }
+
+    /// `true` for a loop closure: an edge between vertices whose ids differ by more than one
+    /// (paper, Fig. 1: odometry edges connect neighbours, `|j - i| = 1`).
+    pub fn is_loop_closure(&self, e: &Edge) -> bool {
+        (self.vertices[e.j].id - self.vertices[e.i].id).abs() != 1
+    }
+
+    /// Number of loop-closure edges.
+    pub fn num_loop_closures(&self) -> usize {
+        self.edges
+            .iter()
+            .filter(|e| self.is_loop_closure(e))
+            .count()
+    }
+
+    /// Number of edges that repeat an earlier edge's unordered vertex pair.
+    pub fn num_parallel_edges(&self) -> usize {
+        let mut pairs: Vec<(usize, usize)> = self
+            .edges
+            .iter()
+            .map(|e| (e.i.min(e.j), e.i.max(e.j)))
+            .collect();
+        pairs.sort_unstable();
+        pairs.windows(2).filter(|w| w[0] == w[1]).count()
+    }
+
+    /// Connected components (vertex indices), largest first.
+    pub fn components(&self) -> Vec<Vec<usize>> {
+        let n = self.vertices.len();
+        let mut parent: Vec<usize> = (0..n).collect();
+        fn find(parent: &mut [usize], mut a: usize) -> usize {
+            while parent[a] != a {
+                parent[a] = parent[parent[a]];
+                a = parent[a];
+            }
+            a
+        }
+        for e in &self.edges {
+            let (a, b) = (find(&mut parent, e.i), find(&mut parent, e.j));
+            if a != b {
+                parent[a.max(b)] = a.min(b);
+            }
+        }
+        let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for v in 0..n {
+            let r = find(&mut parent, v);
+            groups.entry(r).or_default().push(v);
+        }
+        let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
+        comps.sort_by_key(|c| std::cmp::Reverse(c.len()));
+        comps
+    }
+
+    /// Checks that the graph is non-empty and connected; `file` names it in the error.
+    pub fn check_solvable(&self, file: &str) -> Result<(), GraphError> {
+        if self.vertices.is_empty() || self.edges.is_empty() {
+            return Err(GraphError::Empty {
+                file: file.to_string(),
+                vertices: self.vertices.len(),
+                edges: self.edges.len(),
+            });
+        }
+        let comps = self.components();
+        if comps.len() > 1 {
+            let shown: Vec<String> = comps
+                .iter()
+                .take(5)
+                .map(|c| format!("{} vertices incl. id {}", c.len(), self.vertices[c[0]].id))
+                .collect();
+            let more = if comps.len() > 5 { ", ..." } else { "" };
+            return Err(GraphError::Disconnected {
+                file: file.to_string(),
+                sizes: comps.iter().map(|c| c.len()).collect(),
+                summary: format!("{}{more}", shown.join("; ")),
+            });
+        }
+        Ok(())
+    }
+
+    /// Maps vertex index to optimization-variable index, with the anchor removed (`None`).
+    pub fn free_index(&self, v: usize) -> Option<usize> {
+        let a = self.anchor();
+        match v.cmp(&a) {
+            std::cmp::Ordering::Less => Some(v),
+            std::cmp::Ordering::Equal => None,
+            std::cmp::Ordering::Greater => Some(v - 1),
+        }
+    }
+
+    /// Matches `other`'s vertices to this graph's by id: `result[k]` = index in `other` of vertex `k`.
+    pub fn match_vertices(&self, other: &PoseGraph) -> Result<Vec<usize>, GraphError> {
+        self.vertices
+            .iter()
+            .map(|v| {
+                other.index_of(v.id).ok_or_else(|| {
+                    GraphError::Mismatch(format!("vertex {} is missing from the other graph", v.id))
+                })
+            })
+            .collect()
+    }
+}

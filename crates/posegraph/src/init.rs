@@ -1,0 +1,279 @@
+//! Initializations: chordal relaxation (Martinec & Pajdla; SE-Sync's default and the paper's), odometry
+//! (composition along a spanning tree) and seeded random poses.
+//!
+//! Every initializer keeps the anchor vertex ([`PoseGraph::anchor`]) at its pose in the input.
+
+use crate::error::GraphError;
+use crate::graph::PoseGraph;
+use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues};
+use nalgebra::{Matrix2, Vector2};
+use pudq::{Pose2, wrap_angle};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use std::collections::VecDeque;
+
+/// How to initialize the vertex poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InitMethod {
+    /// Chordal relaxation of the rotations, then linear least squares for the translations.
+    Chordal,
+    /// Composition of measurements along a spanning tree that prefers odometry edges.
+    Odometry,
+    /// Uniformly random poses (seeded).
+    Random,
+    /// The poses stored in the file itself.
+    File,
+}
+
+impl std::str::FromStr for InitMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "chordal" => Ok(InitMethod::Chordal),
+            "odometry" => Ok(InitMethod::Odometry),
+            "random" => Ok(InitMethod::Random),
+            "file" => Ok(InitMethod::File),
+            _ => Err(format!(
+                "unknown initialization '{s}' (expected chordal, odometry, random or file)"
+            )),
+        }
+    }
+}
+
+impl InitMethod {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            InitMethod::Chordal => "chordal",
+            InitMethod::Odometry => "odometry",
+            InitMethod::Random => "random",
+            InitMethod::File => "file",
+        }
+    }
+}
+
+/// Computes an initial estimate with the given method (`seed` is used by `Random` only).
+pub fn initialize(
+    graph: &PoseGraph,
+    method: InitMethod,
+    seed: u64,
+) -> Result<Vec<Pose2>, GraphError> {
+    match method {
+        InitMethod::Chordal => chordal_initialization(graph),
+        InitMethod::Odometry => Ok(odometry_initialization(graph)),
+        InitMethod::Random => Ok(random_initialization(graph, seed)),
+        InitMethod::File => Ok(graph.poses()),
+    }
+}
+
+/// 2x2-block pattern over the free (non-anchor) vertices, one off-diagonal block per edge.
+struct FreeBlocks {
+    pattern: BlockPattern<2>,
+    /// Per edge: slot and transposition flag of its `(i, j)` block, if both ends are free.
+    edge_slots: Vec<Option<(usize, bool)>>,
+}
+
+impl FreeBlocks {
+    fn new(graph: &PoseGraph) -> Result<Self, GraphError> {
+        let n = graph.num_vertices() - 1;
+        let mut b = BlockPatternBuilder::<2>::new(n);
+        let edge_slots = graph
+            .edges
+            .iter()
+            .map(|e| match (graph.free_index(e.i), graph.free_index(e.j)) {
+                (Some(a), Some(c)) => Some(b.push_off_diagonal(a, c)),
+                _ => None,
+            })
+            .collect();
+        let pattern = b.build().map_err(GraphError::LinearAlgebra)?;
+        Ok(FreeBlocks {
+            pattern,
+            edge_slots,
+        })
+    }
+
+    /// Adds `m` as the block `(i, j)` of edge `k` (row `i`, column `j`; its transpose is implied).
+    fn add_edge_block(&self, vals: &mut BlockValues<2>, k: usize, m: &Matrix2<f64>) {
+        if let Some((slot, transposed)) = self.edge_slots[k] {
+            vals.add(slot, &if transposed { m.transpose() } else { *m });
+        }
+    }
+
+    fn solve(&self, vals: &BlockValues<2>, rhs: &mut [f64]) -> Result<(), GraphError> {
+        let f = self
+            .pattern
+            .factor(vals)
+            .map_err(GraphError::LinearAlgebra)?;
+        f.solve_in_place(rhs);
+        Ok(())
+    }
+}
+
+fn rot(theta: f64) -> Matrix2<f64> {
+    let (s, c) = theta.sin_cos();
+    Matrix2::new(c, -s, s, c)
+}
+
+/// Chordal initialization (Martinec & Pajdla 2007; SE-Sync's `chordal_initialization` in 2D).
+///
+/// Rotations: each `R_v` is relaxed to the unconstrained pair `u_v = (cos, sin)`, the first column of
+/// `R_v`; the weighted linear least-squares problem `sum kappa_ij ||u_j - R(theta_ij) u_i||^2` with the
+/// anchor's `u` fixed is solved by sparse Cholesky, and each `u_v` is projected to SO(2) by
+/// normalization. Weights: `kappa_ij = I33`, the rotational entry of the edge information (as SE-Sync).
+///
+/// Translations: with the rotations fixed, `sum (t_j - t_i - R_i t_ij)^T W_ij (t_j - t_i - R_i t_ij)`
+/// with `W_ij = R_i Omega_tt R_i^T`, `Omega_tt` the 2x2 translational block of the information, is
+/// solved by sparse Cholesky with the anchor's translation fixed.
+pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphError> {
+    graph.check_solvable("graph")?;
+    let n = graph.num_vertices();
+    let anchor = graph.anchor();
+    let a_pose = graph.vertices[anchor].pose;
+    if n == 1 {
+        return Ok(vec![a_pose]);
+    }
+    let blocks = FreeBlocks::new(graph)?;
+    let mut vals = blocks.pattern.values();
+    let mut rhs = vec![0.0; 2 * (n - 1)];
+    let add_rhs = |rhs: &mut [f64], v: usize, r: Vector2<f64>| {
+        rhs[2 * v] += r[0];
+        rhs[2 * v + 1] += r[1];
+    };
+
+    // Rotations, in the gauge where the anchor has angle 0.
+    let u_a = Vector2::new(1.0, 0.0);
+    for (k, e) in graph.edges.iter().enumerate() {
+        let kappa = e.information[(2, 2)];
+        let r = rot(e.measurement.theta);
+        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+        if let Some(i) = fi {
+            vals.add(blocks.pattern.diagonal(i), &(Matrix2::identity() * kappa));
+        }
+        if let Some(j) = fj {
+            vals.add(blocks.pattern.diagonal(j), &(Matrix2::identity() * kappa));
+        }
+        match (fi, fj) {
+            // Normal-equation blocks: H_ji = -kappa R_ij, so H_ij = -kappa R_ij^T.
+            (Some(_), Some(_)) => blocks.add_edge_block(&mut vals, k, &(-kappa * r.transpose())),
+            (None, Some(j)) => add_rhs(&mut rhs, j, kappa * r * u_a),
+            (Some(i), None) => add_rhs(&mut rhs, i, kappa * r.transpose() * u_a),
+            (None, None) => {}
+        }
+    }
+    blocks.solve(&vals, &mut rhs)?;
+    let mut theta = vec![0.0; n];
+    for v in 0..n {
+        if let Some(f) = graph.free_index(v) {
+            theta[v] = rhs[2 * f + 1].atan2(rhs[2 * f]);
+        }
+    }
+
+    // Translations with the rotations fixed; anchor at the origin.
+    vals.clear();
+    rhs.iter_mut().for_each(|x| *x = 0.0);
+    for (k, e) in graph.edges.iter().enumerate() {
+        let ri = rot(theta[e.i]);
+        let info_t = e.information.fixed_view::<2, 2>(0, 0).into_owned();
+        let w = ri * info_t * ri.transpose();
+        let d = ri * e.measurement.translation();
+        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+        if let Some(i) = fi {
+            vals.add(blocks.pattern.diagonal(i), &w);
+            add_rhs(&mut rhs, i, -(w * d));
+        }
+        if let Some(j) = fj {
+            vals.add(blocks.pattern.diagonal(j), &w);
+            add_rhs(&mut rhs, j, w * d);
+        }
+        if fi.is_some() && fj.is_some() {
+            blocks.add_edge_block(&mut vals, k, &(-w));
+        }
+    }
+    blocks.solve(&vals, &mut rhs)?;
+    let poses: Vec<Pose2> = (0..n)
+        .map(|v| match graph.free_index(v) {
+            Some(f) => Pose2::new(rhs[2 * f], rhs[2 * f + 1], wrap_angle(theta[v])),
+            None => Pose2::identity(),
+        })
+        .collect();
+    if poses.iter().any(|p| !p.is_finite()) {
+        return Err(GraphError::LinearAlgebra(
+            "chordal initialization produced non-finite poses".into(),
+        ));
+    }
+    // Move the gauge so that the anchor keeps its input pose.
+    Ok(poses.iter().map(|p| a_pose.compose(p)).collect())
+}
+
+/// Odometry initialization: composes measurements outward from the anchor along the spanning tree
+/// that uses the fewest loop closures (0-1 BFS: odometry edges cost 0, loop closures 1).
+pub fn odometry_initialization(graph: &PoseGraph) -> Vec<Pose2> {
+    let n = graph.num_vertices();
+    let mut adj: Vec<Vec<(usize, usize, bool)>> = vec![Vec::new(); n]; // (neighbour, edge, forward)
+    for (k, e) in graph.edges.iter().enumerate() {
+        adj[e.i].push((e.j, k, true));
+        adj[e.j].push((e.i, k, false));
+    }
+    let anchor = graph.anchor();
+    let mut poses = graph.poses();
+    let mut dist = vec![usize::MAX; n];
+    let mut done = vec![false; n];
+    let mut deque = VecDeque::new();
+    dist[anchor] = 0;
+    poses[anchor] = graph.vertices[anchor].pose;
+    deque.push_back(anchor);
+    while let Some(v) = deque.pop_front() {
+        if done[v] {
+            continue;
+        }
+        done[v] = true;
+        for &(w, k, forward) in &adj[v] {
+            let e = &graph.edges[k];
+            let cost = usize::from(graph.is_loop_closure(e));
+            if dist[v] + cost < dist[w] && !done[w] {
+                dist[w] = dist[v] + cost;
+                poses[w] = if forward {
+                    poses[v].compose(&e.measurement)
+                } else {
+                    poses[v].compose(&e.measurement.inverse())
+                };
+                if cost == 0 {
+                    deque.push_front(w);
+                } else {
+                    deque.push_back(w);
+                }
+            }
+        }
+    }
+    poses
+}
+
+/// Random initialization: headings uniform in `(-pi, pi)`, positions uniform in a square of half-width
+/// `L = max(1, sqrt(N) * mean ||t_ij||)` around the anchor, which keeps its input pose.
+pub fn random_initialization(graph: &PoseGraph, seed: u64) -> Vec<Pose2> {
+    let n = graph.num_vertices();
+    let mean_t = if graph.edges.is_empty() {
+        1.0
+    } else {
+        graph
+            .edges
+            .iter()
+            .map(|e| e.measurement.translation().norm())
+            .sum::<f64>()
+            / graph.edges.len() as f64
+    };
+    let half = (mean_t * (n as f64).sqrt()).max(1.0);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let anchor = graph.anchor();
+    let a = graph.vertices[anchor].pose;
+    (0..n)
+        .map(|v| {
+            let p = Pose2::new(
+                rng.random_range(-half..half),
+                rng.random_range(-half..half),
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            );
+            if v == anchor { a } else { a.compose(&p) }
+        })
+        .collect()
+}

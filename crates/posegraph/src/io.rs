@@ -1,0 +1,317 @@
+//! g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) and TORO 2D (`VERTEX2`, `EDGE2`) reading and writing.
+//!
+//! - `VERTEX_SE2 id x y theta`
+//! - `EDGE_SE2 i j dx dy dtheta I11 I12 I13 I22 I23 I33` (upper triangle, `(x, y, theta)` order)
+//! - `VERTEX2 id x y theta`
+//! - `EDGE2 i j dx dy dtheta I11 I12 I22 I33 I13 I23` (TORO's order: xx xy yy tt xt yt)
+//! - `FIX id [id ...]`
+//!
+//! `#` starts a comment; blank lines are ignored. The reader streams the file line by line, never
+//! panics, and reports the first problem with file and line. Ids may be non-contiguous or unsorted:
+//! vertices are stored sorted by id and written back with their original ids.
+
+use crate::error::{GraphError, LineError};
+use crate::graph::{Edge, PoseGraph, Vertex};
+use nalgebra::Matrix3;
+use pudq::Pose2;
+use std::io::{BufRead, Write};
+use std::path::Path;
+
+/// Reader options.
+#[derive(Clone, Debug)]
+pub struct ReadOptions {
+    /// Skip lines with unknown tags (counted in [`PoseGraph::skipped_lines`]) instead of failing.
+    /// Default: `false`.
+    pub skip_unknown: bool,
+    /// Require a non-empty, connected graph. Default: `true`.
+    pub require_connected: bool,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        ReadOptions {
+            skip_unknown: false,
+            require_connected: true,
+        }
+    }
+}
+
+/// Reads a g2o or TORO 2D file.
+pub fn read_g2o(path: impl AsRef<Path>, opts: &ReadOptions) -> Result<PoseGraph, GraphError> {
+    let path = path.as_ref();
+    let name = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|source| GraphError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    parse_g2o(
+        std::io::BufReader::with_capacity(1 << 16, file),
+        &name,
+        opts,
+    )
+}
+
+/// Parses g2o / TORO text from a reader; `name` is used in error messages.
+pub fn parse_g2o(
+    mut reader: impl BufRead,
+    name: &str,
+    opts: &ReadOptions,
+) -> Result<PoseGraph, GraphError> {
+    let line_err = |line: usize, kind: LineError| GraphError::Line {
+        file: name.to_string(),
+        line,
+        kind,
+    };
+    // (id, pose, line) and (id_i, id_j, measurement, information, line), resolved at the end.
+    let mut vertices: Vec<(i64, Pose2, usize)> = Vec::new();
+    let mut edges: Vec<(i64, i64, Pose2, Matrix3<f64>, usize)> = Vec::new();
+    let mut fixed: Vec<(i64, usize)> = Vec::new();
+    let mut graph = PoseGraph::default();
+    let mut buf = String::new();
+    let mut lineno = 0usize;
+    loop {
+        buf.clear();
+        let n = reader
+            .read_line(&mut buf)
+            .map_err(|source| GraphError::Io {
+                path: name.to_string(),
+                source,
+            })?;
+        if n == 0 {
+            break;
+        }
+        lineno += 1;
+        let content = buf.split('#').next().unwrap_or("");
+        let mut tokens = content.split_ascii_whitespace();
+        let Some(tag) = tokens.next() else { continue };
+        let fields: Vec<&str> = tokens.collect();
+        match tag {
+            "VERTEX_SE2" | "VERTEX2" => {
+                let (id, v) = parse_vertex(tag, &fields).map_err(|k| line_err(lineno, k))?;
+                vertices.push((id, v, lineno));
+            }
+            "EDGE_SE2" | "EDGE2" => {
+                let (i, j, z, info) = parse_edge(tag, &fields).map_err(|k| line_err(lineno, k))?;
+                if i == j {
+                    return Err(line_err(lineno, LineError::SelfLoop(i)));
+                }
+                edges.push((i, j, z, info, lineno));
+            }
+            "FIX" => {
+                if fields.is_empty() {
+                    return Err(line_err(
+                        lineno,
+                        LineError::FieldCount {
+                            tag: tag.to_string(),
+                            expected: 1,
+                            found: 0,
+                        },
+                    ));
+                }
+                for (k, t) in fields.iter().enumerate() {
+                    fixed.push((parse_id(t, k + 1).map_err(|e| line_err(lineno, e))?, lineno));
+                }
+            }
+            other => {
+                if opts.skip_unknown {
+                    *graph.skipped_lines.entry(other.to_string()).or_insert(0) += 1;
+                } else {
+                    return Err(line_err(lineno, LineError::UnknownTag(other.to_string())));
+                }
+            }
+        }
+    }
+
+    // Vertices sorted by id; a repeated id is reported on its later line.
+    vertices.sort_by_key(|&(id, _, line)| (id, line));
+    for w in vertices.windows(2) {
+        if w[0].0 == w[1].0 {
+            return Err(line_err(
+                w[1].2,
+                LineError::DuplicateVertex {
+                    id: w[1].0,
+                    first_line: w[0].2,
+                },
+            ));
+        }
+    }
+    graph.vertices = vertices
+        .into_iter()
+        .map(|(id, pose, _)| Vertex { id, pose })
+        .collect();
+    graph.edges.reserve(edges.len());
+    for (i, j, measurement, information, line) in edges {
+        let lookup = |id: i64| {
+            graph
+                .index_of(id)
+                .ok_or_else(|| line_err(line, LineError::MissingVertex(id)))
+        };
+        let (i, j) = (lookup(i)?, lookup(j)?);
+        graph.edges.push(Edge {
+            i,
+            j,
+            measurement,
+            information,
+        });
+    }
+    for (id, line) in fixed {
+        let v = graph
+            .index_of(id)
+            .ok_or_else(|| line_err(line, LineError::MissingVertex(id)))?;
+        if !graph.fixed.contains(&v) {
+            graph.fixed.push(v);
+        }
+    }
+    if opts.require_connected {
+        graph.check_solvable(name)?;
+    }
+    Ok(graph)
+}
+
+fn expect_fields(tag: &str, fields: &[&str], expected: usize) -> Result<(), LineError> {
+    if fields.len() != expected {
+        return Err(LineError::FieldCount {
+            tag: tag.to_string(),
+            expected,
+            found: fields.len(),
+        });
+    }
+    Ok(())
+}
+
+fn parse_id(token: &str, field: usize) -> Result<i64, LineError> {
+    token.parse::<i64>().map_err(|_| LineError::BadId {
+        field,
+        token: token.to_string(),
+    })
+}
+
+fn parse_f64(token: &str, field: usize) -> Result<f64, LineError> {
+    let v: f64 = token.parse().map_err(|_| LineError::BadNumber {
+        field,
+        token: token.to_string(),
+    })?;
+    if !v.is_finite() {
+        return Err(LineError::NonFinite {
+            field,
+            token: token.to_string(),
+        });
+    }
+    Ok(v)
+}
+
+fn parse_vertex(tag: &str, f: &[&str]) -> Result<(i64, Pose2), LineError> {
+    expect_fields(tag, f, 4)?;
+    let id = parse_id(f[0], 1)?;
+    let p = Pose2::new(
+        parse_f64(f[1], 2)?,
+        parse_f64(f[2], 3)?,
+        parse_f64(f[3], 4)?,
+    );
+    Ok((id, p))
+}
+
+fn parse_edge(tag: &str, f: &[&str]) -> Result<(i64, i64, Pose2, Matrix3<f64>), LineError> {
+    expect_fields(tag, f, 11)?;
+    let i = parse_id(f[0], 1)?;
+    let j = parse_id(f[1], 2)?;
+    let mut v = [0.0; 9];
+    for (k, slot) in v.iter_mut().enumerate() {
+        *slot = parse_f64(f[k + 2], k + 3)?;
+    }
+    let z = Pose2::new(v[0], v[1], v[2]);
+    // Upper triangle entries (I11, I12, I13, I22, I23, I33) from the tag's field order.
+    let [i11, i12, i13, i22, i23, i33] = if tag == "EDGE2" {
+        [v[3], v[4], v[7], v[5], v[8], v[6]]
+    } else {
+        [v[3], v[4], v[5], v[6], v[7], v[8]]
+    };
+    let info = Matrix3::new(i11, i12, i13, i12, i22, i23, i13, i23, i33);
+    check_information(&info)?;
+    Ok((i, j, z, info))
+}
+
+/// Symmetric positive definiteness by Cholesky, with a readable reason.
+pub fn check_information(info: &Matrix3<f64>) -> Result<(), LineError> {
+    if (info - info.transpose()).amax() > 0.0 {
+        return Err(LineError::NotPositiveDefinite("not symmetric".into()));
+    }
+    if nalgebra::Cholesky::new(*info).is_none() {
+        let eig = info.symmetric_eigenvalues();
+        return Err(LineError::NotPositiveDefinite(format!(
+            "eigenvalues {:.3e}, {:.3e}, {:.3e}",
+            eig[0], eig[1], eig[2]
+        )));
+    }
+    Ok(())
+}
+
+/// Formats a float so that it parses back to the same bits: plain decimal for ordinary magnitudes,
+/// scientific notation otherwise (both are Rust's shortest round-trip representations).
+fn fmt_f64(x: f64) -> String {
+    let a = x.abs();
+    if a == 0.0 || (1e-4..1e15).contains(&a) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids.
+pub fn write_g2o_to(graph: &PoseGraph, mut w: impl Write) -> std::io::Result<()> {
+    for v in &graph.vertices {
+        writeln!(
+            w,
+            "VERTEX_SE2 {} {} {} {}",
+            v.id,
+            fmt_f64(v.pose.x),
+            fmt_f64(v.pose.y),
+            fmt_f64(v.pose.theta)
+        )?;
+    }
+    for e in &graph.edges {
+        let (z, m) = (&e.measurement, &e.information);
+        writeln!(
+            w,
+            "EDGE_SE2 {} {} {} {} {} {} {} {} {} {} {}",
+            graph.vertices[e.i].id,
+            graph.vertices[e.j].id,
+            fmt_f64(z.x),
+            fmt_f64(z.y),
+            fmt_f64(z.theta),
+            fmt_f64(m[(0, 0)]),
+            fmt_f64(m[(0, 1)]),
+            fmt_f64(m[(0, 2)]),
+            fmt_f64(m[(1, 1)]),
+            fmt_f64(m[(1, 2)]),
+            fmt_f64(m[(2, 2)])
+        )?;
+    }
+    for &f in &graph.fixed {
+        writeln!(w, "FIX {}", graph.vertices[f].id)?;
+    }
+    Ok(())
+}
+
+/// Writes a graph to a g2o file, atomically (temporary file + rename).
+pub fn write_g2o(graph: &PoseGraph, path: impl AsRef<Path>) -> Result<(), GraphError> {
+    let path = path.as_ref();
+    let io_err = |source| GraphError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    if graph.vertices.iter().any(|v| !v.pose.is_finite()) {
+        return Err(GraphError::Mismatch(format!(
+            "{}: refusing to write non-finite poses",
+            path.display()
+        )));
+    }
+    let tmp = path.with_extension("g2o.tmp");
+    {
+        let f = std::fs::File::create(&tmp).map_err(io_err)?;
+        let mut w = std::io::BufWriter::new(f);
+        write_g2o_to(graph, &mut w).map_err(io_err)?;
+        w.flush().map_err(io_err)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io_err)
+}

@@ -1,0 +1,354 @@
+mod common;
+use common::*;
+use posegraph::{GraphError, LineError, ReadOptions, parse_g2o, write_g2o_to};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+
+fn parse(text: &str) -> Result<posegraph::PoseGraph, GraphError> {
+    parse_g2o(text.as_bytes(), "test.g2o", &ReadOptions::default())
+}
+
+fn line_error(text: &str) -> (usize, LineError) {
+    match parse(text) {
+        Err(GraphError::Line { file, line, kind }) => {
+            assert_eq!(file, "test.g2o");
+            (line, kind)
+        }
+        other => panic!("expected a line error, got {other:?}"),
+    }
+}
+
+const TRIANGLE: &str = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 1 1 1.5\n\
+EDGE_SE2 0 1 1 0 0 10 0 0 10 0 100\nEDGE_SE2 1 2 0 1 1.5 10 0 0 10 0 100\n\
+EDGE_SE2 2 0 -1 1 -1.5 10 1 2 10 3 100\n";
+
+#[test]
+fn published_files_round_trip_exactly_and_have_the_documented_sizes() {
+    for name in all_files() {
+        let g = load(&name);
+        let expected = match &name[..name.find('_').unwrap()] {
+            "Grid1000" => (1000, 1250),
+            "M3500" => (3500, 5598),
+            _ => (10000, 20687),
+        };
+        assert_eq!((g.num_vertices(), g.num_edges()), expected, "{name}");
+        let mut out = Vec::new();
+        write_g2o_to(&g, &mut out).unwrap();
+        let back = parse_g2o(&out[..], &name, &ReadOptions::default()).unwrap();
+        assert_eq!(back, g, "{name}: read -> write -> read changed the numbers");
+    }
+    // Parallel edges are legitimate and kept: 145 in M3500.
+    assert_eq!(load("M3500_1").num_parallel_edges(), 145);
+}
+
+#[test]
+fn comments_blank_lines_and_unsorted_noncontiguous_ids() {
+    let text = "# header\n\nVERTEX_SE2 30 1 2 0.5 # trailing comment\nVERTEX_SE2 -4 0 0 0\n\
+                VERTEX_SE2 7 3 3 3\nEDGE_SE2 30 -4 1 0 0 1 0 0 1 0 1\n   \n\
+                EDGE_SE2 -4 7 1 0 0 1 0 0 1 0 1\nFIX 7\n";
+    let g = parse(text).unwrap();
+    let ids: Vec<i64> = g.vertices.iter().map(|v| v.id).collect();
+    assert_eq!(ids, vec![-4, 7, 30]);
+    assert_eq!((g.edges[0].i, g.edges[0].j), (2, 0));
+    assert_eq!(g.fixed, vec![1]);
+    assert_eq!(g.anchor(), 1);
+    let mut out = Vec::new();
+    write_g2o_to(&g, &mut out).unwrap();
+    let s = String::from_utf8(out).unwrap();
+    assert!(s.contains("VERTEX_SE2 30 1 2 0.5"));
+    assert!(s.contains("EDGE_SE2 30 -4 "));
+    assert!(s.contains("FIX 7"));
+    assert_eq!(parse(&s).unwrap(), g);
+}
+
+#[test]
+fn toro_lines_use_their_own_information_order() {
+    // TORO EDGE2: xx xy yy tt xt yt.
+    let text = "VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 10 1 20 30 2 3\n";
+    let g = parse(text).unwrap();
+    let m = g.edges[0].information;
+    assert_eq!(
+        [
+            m[(0, 0)],
+            m[(0, 1)],
+            m[(1, 1)],
+            m[(2, 2)],
+            m[(0, 2)],
+            m[(1, 2)]
+        ],
+        [10.0, 1.0, 20.0, 30.0, 2.0, 3.0]
+    );
+    assert_eq!(m, m.transpose());
+    // Same graph in g2o order gives the same matrix.
+    let g2 = parse("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 10 1 2 20 3 30\n")
+        .unwrap();
+    assert_eq!(g2.edges[0].information, m);
+}
+
+#[test]
+fn malformed_lines_are_reported_with_line_and_reason() {
+    let base = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
+    let cases: Vec<(String, usize, fn(&LineError) -> bool)> = vec![
+        (format!("{base}EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n"), 3, |k| {
+            matches!(
+                k,
+                LineError::FieldCount {
+                    expected: 11,
+                    found: 10,
+                    ..
+                }
+            )
+        }),
+        (
+            format!("{base}EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1 5\n"),
+            3,
+            |k| matches!(k, LineError::FieldCount { found: 12, .. }),
+        ),
+        ("VERTEX_SE2 0 0 0\n".to_string(), 1, |k| {
+            matches!(k, LineError::FieldCount { .. })
+        }),
+        (
+            format!("{base}EDGE_SE2 0 1 1 zero 0 1 0 0 1 0 1\n"),
+            3,
+            |k| matches!(k, LineError::BadNumber { field: 4, .. }),
+        ),
+        (
+            format!("{base}EDGE_SE2 0 1 1 nan 0 1 0 0 1 0 1\n"),
+            3,
+            |k| matches!(k, LineError::NonFinite { field: 4, .. }),
+        ),
+        ("VERTEX_SE2 0 inf 0 0\n".to_string(), 1, |k| {
+            matches!(k, LineError::NonFinite { .. })
+        }),
+        ("VERTEX_SE2 0.5 0 0 0\n".to_string(), 1, |k| {
+            matches!(k, LineError::BadId { .. })
+        }),
+        (
+            format!("{base}VERTEX_SE3:QUAT 2 0 0 0 0 0 0 1\n"),
+            3,
+            |k| matches!(k, LineError::UnknownTag(t) if t == "VERTEX_SE3:QUAT"),
+        ),
+        (format!("{base}VERTEX_SE2 0 5 5 5\n"), 3, |k| {
+            matches!(
+                k,
+                LineError::DuplicateVertex {
+                    id: 0,
+                    first_line: 1
+                }
+            )
+        }),
+        (format!("{base}EDGE_SE2 0 9 1 0 0 1 0 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::MissingVertex(9))
+        }),
+        (format!("{base}EDGE_SE2 1 1 1 0 0 1 0 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::SelfLoop(1))
+        }),
+        (format!("{base}EDGE_SE2 0 1 1 0 0 1 0 0 1 0 0\n"), 3, |k| {
+            matches!(k, LineError::NotPositiveDefinite(_))
+        }),
+        (format!("{base}EDGE_SE2 0 1 1 0 0 1 2 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::NotPositiveDefinite(_))
+        }),
+        (format!("{base}EDGE_SE2 0 1 1 0 0 -1 0 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::NotPositiveDefinite(_))
+        }),
+        (
+            format!("{base}FIX 4\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n"),
+            3,
+            |k| matches!(k, LineError::MissingVertex(4)),
+        ),
+        (format!("{base}FIX\n"), 3, |k| {
+            matches!(k, LineError::FieldCount { .. })
+        }),
+    ];
+    for (text, line, check) in cases {
+        let (l, kind) = line_error(&text);
+        assert_eq!(l, line, "{text:?}: {kind}");
+        assert!(check(&kind), "{text:?}: unexpected {kind:?}");
+        // The message names the file and the line.
+        let msg = parse(&text).unwrap_err().to_string();
+        assert!(msg.starts_with(&format!("test.g2o:{line}: ")), "{msg}");
+    }
+}
+
+#[test]
+fn unknown_tags_can_be_skipped_explicitly() {
+    let text = format!("{TRIANGLE}VERTEX_XY 9 1 1\nEDGE_SE2_XY 0 9 1 1 1 0 1\nVERTEX_XY 10 1 1\n");
+    assert!(parse(&text).is_err());
+    let g = parse_g2o(
+        text.as_bytes(),
+        "t",
+        &ReadOptions {
+            skip_unknown: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(g.num_vertices(), 3);
+    assert_eq!(g.skipped_lines.get("VERTEX_XY"), Some(&2));
+    assert_eq!(g.skipped_lines.get("EDGE_SE2_XY"), Some(&1));
+}
+
+#[test]
+fn empty_and_disconnected_graphs_are_errors() {
+    assert!(matches!(
+        parse(""),
+        Err(GraphError::Empty {
+            vertices: 0,
+            edges: 0,
+            ..
+        })
+    ));
+    assert!(matches!(
+        parse("# nothing\n\n"),
+        Err(GraphError::Empty { .. })
+    ));
+    assert!(matches!(
+        parse("VERTEX_SE2 0 0 0 0\n"),
+        Err(GraphError::Empty {
+            vertices: 1,
+            edges: 0,
+            ..
+        })
+    ));
+    let text = format!(
+        "{TRIANGLE}VERTEX_SE2 5 0 0 0\nVERTEX_SE2 6 0 0 0\nVERTEX_SE2 8 0 0 0\nEDGE_SE2 5 6 1 0 0 1 0 0 1 0 1\n"
+    );
+    match parse(&text) {
+        Err(GraphError::Disconnected { sizes, summary, .. }) => {
+            assert_eq!(sizes, vec![3, 2, 1]);
+            assert!(summary.contains("id 8"), "{summary}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // Without the connectivity requirement the components are reported by the graph.
+    let g = parse_g2o(
+        text.as_bytes(),
+        "t",
+        &ReadOptions {
+            require_connected: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(g.components().len(), 3);
+}
+
+#[test]
+fn missing_file_names_the_path() {
+    let err = posegraph::read_g2o("/nonexistent/dir/x.g2o", &ReadOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("/nonexistent/dir/x.g2o"), "{err}");
+}
+
+/// Random mutations of a real file: the reader returns Ok or a clean error, never panics.
+#[test]
+fn mutated_real_file_never_panics() {
+    let text = std::fs::read_to_string(data_dir().join("Grid1000_1.g2o")).unwrap();
+    // An induced subgraph (vertices 0..100 and the edges among them) keeps each parse cheap.
+    let lines: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            let t: Vec<&str> = l.split(' ').collect();
+            let small = |s: &str| s.parse::<i64>().map(|v| v < 100).unwrap_or(false);
+            match t[0] {
+                "VERTEX_SE2" => small(t[1]),
+                _ => small(t[1]) && small(t[2]),
+            }
+        })
+        .collect();
+    let garbage = [
+        "nan",
+        "-inf",
+        "1e400",
+        "",
+        "#",
+        "VERTEX_SE2",
+        "EDGE_SE2",
+        "FIX",
+        "0x10",
+        "999999999999999999999",
+        "-0",
+        "1.5",
+        "\u{feff}",
+        "é",
+        "\t",
+        "EDGE2",
+        "VERTEX2",
+    ];
+    let mut rng = StdRng::seed_from_u64(42);
+    let (mut ok, mut err) = (0, 0);
+    for _ in 0..3000 {
+        let mut ls: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+        for _ in 0..rng.random_range(1..6) {
+            let k = rng.random_range(0..ls.len());
+            let mut toks: Vec<String> = ls[k].split(' ').map(str::to_string).collect();
+            match rng.random_range(0..8) {
+                0 => {
+                    let t = rng.random_range(0..toks.len());
+                    toks.remove(t);
+                }
+                1 => {
+                    let t = rng.random_range(0..toks.len());
+                    toks[t] = garbage[rng.random_range(0..garbage.len())].to_string();
+                }
+                2 => {
+                    toks.push(garbage[rng.random_range(0..garbage.len())].to_string());
+                }
+                3 => {
+                    let cut = rng.random_range(0..ls[k].len().max(1));
+                    let s: String = ls[k].chars().take(cut).collect();
+                    toks = vec![s];
+                }
+                4 => {
+                    let j = rng.random_range(0..ls.len());
+                    let dup = ls[j].clone();
+                    ls.insert(k, dup);
+                }
+                5 => {
+                    ls.remove(k);
+                    if ls.is_empty() {
+                        ls.push(String::new());
+                    }
+                }
+                6 => {
+                    let t = rng.random_range(0..toks.len());
+                    toks[t] = format!("{}", rng.random_range(-5i64..2000));
+                }
+                _ => {
+                    let t = rng.random_range(0..toks.len());
+                    toks[t] = format!("{:e}", rng.random_range(-1e3..1e3));
+                }
+            }
+            if k < ls.len() {
+                ls[k] = toks.join(" ");
+            }
+        }
+        let mutated = ls.join("\n");
+        match parse_g2o(mutated.as_bytes(), "m", &ReadOptions::default()) {
+            Ok(g) => {
+                ok += 1;
+                assert!(g.vertices.iter().all(|v| v.pose.is_finite()));
+            }
+            Err(e) => {
+                err += 1;
+                assert!(!e.to_string().is_empty());
+            }
+        }
+        // Arbitrary bytes too.
+        let bytes: Vec<u8> = mutated
+            .bytes()
+            .map(|b| {
+                if rng.random_range(0..200) == 0 {
+                    rng.random()
+                } else {
+                    b
+                }
+            })
+            .collect();
+        let _ = parse_g2o(&bytes[..], "b", &ReadOptions::default());
+    }
+    assert!(
+        ok > 0 && err > 0,
+        "mutations should produce both outcomes: ok {ok}, err {err}"
+    );
+}
