@@ -1,1 +1,520 @@
-//! placeholder
+//! A generic Riemannian trust-region method (RTR) with the Steihaug-Toint truncated conjugate-gradient
+//! (tCG) inner solver, as used by PUDQ-RTR (Warke et al., Sec. IV, eqs. 14-18, Algorithm 1) and by the
+//! Riemannian staircase of SE-Sync.
+//!
+//! Notation follows Boumal, "An Introduction to Optimization on Smooth Manifolds", Sec. 6.4-6.5:
+//! the model `m_k(s) = f(x_k) + <grad f(x_k), s> + 1/2 <s, H_k s>` (eq. 14) is minimized over
+//! `||s|| <= Delta_k` (eq. 15) by tCG, stopped when the residual satisfies
+//! `||r_j|| <= ||r_0|| min(||r_0||^theta, kappa)`, on negative curvature, or on the boundary.
+//! The ratio `rho_k` (eq. 16) drives the radius update (eq. 17) and the acceptance test (eq. 18).
+//!
+//! A problem supplies its manifold through [`Problem`]: tangent vectors are flat `f64` slices with the
+//! Euclidean inner product (an orthonormal basis or an embedded representation); the problem keeps
+//! them tangent (its Hessian and preconditioner map tangent vectors to tangent vectors).
+//!
+//! With a preconditioner `P ~ H^-1`, the trust region is measured in the `P^-1`-norm, as in
+//! Steihaug's method, manopt and SE-Sync; with the identity preconditioner this is the paper's
+//! Euclidean ball.
+#![warn(missing_docs)]
+
+use std::time::Instant;
+use thiserror::Error;
+
+/// A smooth cost on a manifold, with a quadratic model at the current point.
+pub trait Problem {
+    /// A point of the manifold.
+    type Point: Clone;
+
+    /// Length of the flat representation of a tangent vector.
+    fn tangent_len(&self) -> usize;
+
+    /// The cost `f(x)`.
+    fn cost(&mut self, x: &Self::Point) -> f64;
+
+    /// Evaluates `f(x)` and writes the Riemannian gradient into `grad`; caches whatever
+    /// [`Problem::hess_vec`] and [`Problem::precondition`] need at `x` (Jacobians, factorizations).
+    fn linearize(&mut self, x: &Self::Point, grad: &mut [f64]) -> f64;
+
+    /// `out = H v`, the (approximate) Hessian at the last linearized point applied to `v`.
+    fn hess_vec(&self, v: &[f64], out: &mut [f64]);
+
+    /// `out = P r`, a symmetric positive definite approximation of `H^-1` (default: identity).
+    fn precondition(&self, r: &[f64], out: &mut [f64]) {
+        out.copy_from_slice(r);
+    }
+
+    /// The retraction `R_x(v)`.
+    fn retract(&self, x: &Self::Point, v: &[f64]) -> Self::Point;
+}
+
+/// Invalid settings.
+#[derive(Debug, Error, PartialEq)]
+pub enum SettingsError {
+    /// A parameter outside its valid range.
+    #[error("invalid trust-region setting {name} = {value}: {why}")]
+    OutOfRange {
+        /// Parameter name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// The valid range.
+        why: &'static str,
+    },
+}
+
+/// RTR and tCG parameters. Defaults are the paper's (Sec. VI-B).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Settings {
+    /// Stop when `||grad f|| <= grad_tol` (`eps_g`). Default `1e-2`. Range: `> 0`.
+    pub grad_tol: f64,
+    /// Initial radius `Delta_0`. Default `100`. Range: `(0, delta_max]`.
+    pub delta0: f64,
+    /// Maximum radius `Delta_bar`. Default `1e6`. Range: `> 0`.
+    pub delta_max: f64,
+    /// Acceptance threshold `rho'`. Default `1e-2`. Range: `(0, 1/4)`.
+    pub rho_prime: f64,
+    /// tCG linear-convergence target `kappa`. Default `0.05`. Range: `(0, 1)`.
+    pub kappa: f64,
+    /// tCG superlinear-convergence exponent `theta`. Default `0.25`. Range: `(0, 1]`.
+    pub theta: f64,
+    /// Maximum outer iterations. Default `1000`.
+    pub max_iterations: usize,
+    /// Maximum tCG iterations per outer iteration; `None` = the tangent dimension. Default `None`.
+    pub max_inner_iterations: Option<usize>,
+    /// Wall-clock limit in seconds. Default `None`.
+    pub time_limit: Option<f64>,
+    /// Also stop when an accepted step decreases the cost by less than this fraction of it
+    /// (SE-Sync's `rel_func_decrease_tol`). Default `None` (the paper stops on the gradient only).
+    pub rel_decrease_tol: Option<f64>,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            grad_tol: 1e-2,
+            delta0: 100.0,
+            delta_max: 1e6,
+            rho_prime: 1e-2,
+            kappa: 0.05,
+            theta: 0.25,
+            max_iterations: 1000,
+            max_inner_iterations: None,
+            time_limit: None,
+            rel_decrease_tol: None,
+        }
+    }
+}
+
+impl Settings {
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = |ok: bool, name, value, why| {
+            if ok {
+                Ok(())
+            } else {
+                Err(SettingsError::OutOfRange { name, value, why })
+            }
+        };
+        check(
+            self.grad_tol > 0.0,
+            "grad_tol",
+            self.grad_tol,
+            "must be > 0",
+        )?;
+        check(
+            self.delta_max > 0.0,
+            "delta_max",
+            self.delta_max,
+            "must be > 0",
+        )?;
+        check(
+            self.delta0 > 0.0 && self.delta0 <= self.delta_max,
+            "delta0",
+            self.delta0,
+            "must be in (0, delta_max]",
+        )?;
+        check(
+            self.rho_prime > 0.0 && self.rho_prime < 0.25,
+            "rho_prime",
+            self.rho_prime,
+            "must be in (0, 1/4)",
+        )?;
+        check(
+            self.kappa > 0.0 && self.kappa < 1.0,
+            "kappa",
+            self.kappa,
+            "must be in (0, 1)",
+        )?;
+        check(
+            self.theta > 0.0 && self.theta <= 1.0,
+            "theta",
+            self.theta,
+            "must be in (0, 1]",
+        )?;
+        if let Some(t) = self.time_limit {
+            check(t > 0.0, "time_limit", t, "must be > 0")?;
+        }
+        if let Some(t) = self.rel_decrease_tol {
+            check(t >= 0.0, "rel_decrease_tol", t, "must be >= 0")?;
+        }
+        Ok(())
+    }
+}
+
+/// Why tCG stopped (manopt's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TcgStop {
+    /// A direction of non-positive curvature was found; the step goes to the boundary.
+    NegativeCurvature,
+    /// The next iterate would leave the trust region; the step stops on the boundary.
+    ExceededTrustRegion,
+    /// `||r|| <= kappa ||r_0||`.
+    ReachedTargetLinear,
+    /// `||r|| <= ||r_0||^(1 + theta)`.
+    ReachedTargetSuperlinear,
+    /// The inner iteration limit.
+    MaxInnerIterations,
+    /// The model value increased (rounding); the previous iterate is returned.
+    ModelIncreased,
+}
+
+impl TcgStop {
+    /// `true` when the step lies on the trust-region boundary.
+    pub fn on_boundary(&self) -> bool {
+        matches!(
+            self,
+            TcgStop::NegativeCurvature | TcgStop::ExceededTrustRegion
+        )
+    }
+}
+
+/// Why RTR stopped. Not converging is a status, not an error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopReason {
+    /// `||grad f|| <= grad_tol`.
+    GradientTolerance,
+    /// An accepted step decreased the cost by less than `rel_decrease_tol`.
+    RelativeDecrease,
+    /// `max_iterations` outer iterations were done.
+    MaxIterations,
+    /// `time_limit` elapsed.
+    TimeLimit,
+    /// An observer asked to stop.
+    Interrupted,
+    /// The cost or gradient at the current point is not finite.
+    NonFinite,
+}
+
+impl StopReason {
+    /// Short machine-readable name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            StopReason::GradientTolerance => "grad_tol",
+            StopReason::RelativeDecrease => "rel_decrease",
+            StopReason::MaxIterations => "max_iterations",
+            StopReason::TimeLimit => "time_limit",
+            StopReason::Interrupted => "interrupted",
+            StopReason::NonFinite => "non_finite",
+        }
+    }
+}
+
+/// What one outer iteration did (iteration 0 describes the initial point).
+#[derive(Clone, Debug, PartialEq)]
+pub struct IterInfo {
+    /// Outer iteration index.
+    pub k: usize,
+    /// Seconds since the start.
+    pub time_s: f64,
+    /// Cost at the current iterate (after this iteration's acceptance decision).
+    pub cost: f64,
+    /// Gradient norm at the current iterate.
+    pub grad_norm: f64,
+    /// Radius used by this iteration's subproblem.
+    pub radius: f64,
+    /// Agreement ratio `rho_k` (NaN for iteration 0).
+    pub rho: f64,
+    /// Whether the step was accepted.
+    pub accepted: bool,
+    /// tCG iterations of this outer iteration.
+    pub inner_iterations: usize,
+    /// Why tCG stopped (`None` for iteration 0).
+    pub tcg_stop: Option<TcgStop>,
+}
+
+/// Receives per-iteration information; returning `false` stops the solver.
+pub trait Observer {
+    /// Called once for the initial point and after every outer iteration.
+    fn observe(&mut self, info: &IterInfo) -> bool;
+}
+
+/// An observer that does nothing.
+pub struct Silent;
+impl Observer for Silent {
+    fn observe(&mut self, _: &IterInfo) -> bool {
+        true
+    }
+}
+
+impl<F: FnMut(&IterInfo) -> bool> Observer for F {
+    fn observe(&mut self, info: &IterInfo) -> bool {
+        self(info)
+    }
+}
+
+/// The result of a run.
+#[derive(Clone, Debug)]
+pub struct Report<P> {
+    /// The final iterate.
+    pub x: P,
+    /// Why the run stopped.
+    pub stop: StopReason,
+    /// Outer iterations done.
+    pub iterations: usize,
+    /// Total tCG iterations.
+    pub inner_iterations: usize,
+    /// Final cost.
+    pub cost: f64,
+    /// Final gradient norm.
+    pub grad_norm: f64,
+    /// Per-iteration history, starting with iteration 0.
+    pub history: Vec<IterInfo>,
+    /// Wall time in seconds.
+    pub time_s: f64,
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
+    }
+}
+
+/// Workspace and result of one tCG solve.
+struct Tcg {
+    eta: Vec<f64>,
+    heta: Vec<f64>,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    delta: Vec<f64>,
+    hdelta: Vec<f64>,
+    eta_prev: Vec<f64>,
+    heta_prev: Vec<f64>,
+}
+
+impl Tcg {
+    fn new(n: usize) -> Self {
+        let v = || vec![0.0; n];
+        Tcg {
+            eta: v(),
+            heta: v(),
+            r: v(),
+            z: v(),
+            delta: v(),
+            hdelta: v(),
+            eta_prev: v(),
+            heta_prev: v(),
+        }
+    }
+
+    /// Steihaug-Toint tCG (Boumal Alg. 6.3 with preconditioning as in manopt's `trs_tCG`).
+    /// Leaves the step in `eta` and `H eta` in `heta`; returns (stop reason, iterations).
+    fn solve<P: Problem>(
+        &mut self,
+        problem: &P,
+        grad: &[f64],
+        radius: f64,
+        s: &Settings,
+        max_inner: usize,
+    ) -> (TcgStop, usize) {
+        self.eta.iter_mut().for_each(|v| *v = 0.0);
+        self.heta.iter_mut().for_each(|v| *v = 0.0);
+        self.r.copy_from_slice(grad);
+        let r0_norm = dot(&self.r, &self.r).sqrt();
+        problem.precondition(&self.r, &mut self.z);
+        let mut z_r = dot(&self.z, &self.r);
+        // delta = -z; the P^-1-norms of eta and delta are tracked incrementally.
+        for (d, z) in self.delta.iter_mut().zip(&self.z) {
+            *d = -z;
+        }
+        let (mut e_pe, mut e_pd, mut d_pd) = (0.0, 0.0, z_r);
+        let mut model = 0.0;
+        let target = r0_norm * r0_norm.powf(s.theta).min(s.kappa);
+        let r2 = radius * radius;
+        for j in 1..=max_inner {
+            problem.hess_vec(&self.delta, &mut self.hdelta);
+            let d_hd = dot(&self.delta, &self.hdelta);
+            let alpha = z_r / d_hd;
+            let e_pe_new = e_pe + 2.0 * alpha * e_pd + alpha * alpha * d_pd;
+            if d_hd <= 0.0 || e_pe_new >= r2 || !alpha.is_finite() {
+                // Step to the boundary along delta: tau >= 0 with ||eta + tau delta||_P = radius.
+                let disc = (e_pd * e_pd + d_pd * (r2 - e_pe)).max(0.0);
+                let tau = (-e_pd + disc.sqrt()) / d_pd;
+                axpy(tau, &self.delta, &mut self.eta);
+                axpy(tau, &self.hdelta, &mut self.heta);
+                let stop = if d_hd <= 0.0 {
+                    TcgStop::NegativeCurvature
+                } else {
+                    TcgStop::ExceededTrustRegion
+                };
+                return (stop, j);
+            }
+            self.eta_prev.copy_from_slice(&self.eta);
+            self.heta_prev.copy_from_slice(&self.heta);
+            axpy(alpha, &self.delta, &mut self.eta);
+            axpy(alpha, &self.hdelta, &mut self.heta);
+            e_pe = e_pe_new;
+            // Model value <eta, g> + 1/2 <eta, H eta> must decrease.
+            let new_model = dot(&self.eta, grad) + 0.5 * dot(&self.eta, &self.heta);
+            if new_model >= model {
+                self.eta.copy_from_slice(&self.eta_prev);
+                self.heta.copy_from_slice(&self.heta_prev);
+                return (TcgStop::ModelIncreased, j);
+            }
+            model = new_model;
+            axpy(alpha, &self.hdelta, &mut self.r);
+            let r_norm = dot(&self.r, &self.r).sqrt();
+            if r_norm <= target {
+                let stop = if s.kappa < r0_norm.powf(s.theta) {
+                    TcgStop::ReachedTargetLinear
+                } else {
+                    TcgStop::ReachedTargetSuperlinear
+                };
+                return (stop, j);
+            }
+            problem.precondition(&self.r, &mut self.z);
+            let z_r_old = z_r;
+            z_r = dot(&self.z, &self.r);
+            let beta = z_r / z_r_old;
+            for (d, z) in self.delta.iter_mut().zip(&self.z) {
+                *d = -z + beta * *d;
+            }
+            e_pd = beta * (e_pd + alpha * d_pd);
+            d_pd = z_r + beta * beta * d_pd;
+        }
+        (TcgStop::MaxInnerIterations, max_inner)
+    }
+}
+
+/// Runs RTR (Algorithm 1) from `x0`.
+pub fn solve<P: Problem>(
+    problem: &mut P,
+    x0: P::Point,
+    settings: &Settings,
+    observer: &mut dyn Observer,
+) -> Result<Report<P::Point>, SettingsError> {
+    settings.validate()?;
+    let start = Instant::now();
+    let n = problem.tangent_len();
+    let max_inner = settings.max_inner_iterations.unwrap_or(n).max(1);
+    let mut x = x0;
+    let mut grad = vec![0.0; n];
+    let mut f = problem.linearize(&x, &mut grad);
+    let mut grad_norm = dot(&grad, &grad).sqrt();
+    let mut radius = settings.delta0;
+    let mut tcg = Tcg::new(n);
+    let mut history = vec![IterInfo {
+        k: 0,
+        time_s: 0.0,
+        cost: f,
+        grad_norm,
+        radius,
+        rho: f64::NAN,
+        accepted: true,
+        inner_iterations: 0,
+        tcg_stop: None,
+    }];
+    let mut total_inner = 0;
+    let mut k = 0;
+    let mut stop = if observer.observe(&history[0]) {
+        None
+    } else {
+        Some(StopReason::Interrupted)
+    };
+    while stop.is_none() {
+        if !f.is_finite() || !grad_norm.is_finite() {
+            stop = Some(StopReason::NonFinite);
+            break;
+        }
+        if grad_norm <= settings.grad_tol {
+            stop = Some(StopReason::GradientTolerance);
+            break;
+        }
+        if k >= settings.max_iterations {
+            stop = Some(StopReason::MaxIterations);
+            break;
+        }
+        if settings
+            .time_limit
+            .is_some_and(|t| start.elapsed().as_secs_f64() >= t)
+        {
+            stop = Some(StopReason::TimeLimit);
+            break;
+        }
+        k += 1;
+        let (tcg_stop, inner) = tcg.solve(problem, &grad, radius, settings, max_inner);
+        total_inner += inner;
+        let x_prop = problem.retract(&x, &tcg.eta);
+        let f_prop = problem.cost(&x_prop);
+        // eq. 16, with manopt's rounding guard: both terms shifted by max(1, |f|) * eps * 1e3.
+        let reg = f.abs().max(1.0) * f64::EPSILON * 1e3;
+        let model_decrease = -dot(&grad, &tcg.eta) - 0.5 * dot(&tcg.eta, &tcg.heta);
+        let rho = if f_prop.is_finite() {
+            (f - f_prop + reg) / (model_decrease + reg)
+        } else {
+            f64::NEG_INFINITY
+        };
+        let used_radius = radius;
+        // eq. 17.
+        if rho < 0.25 || !rho.is_finite() {
+            radius *= 0.25;
+        } else if rho > 0.75 && tcg_stop.on_boundary() {
+            radius = (2.0 * radius).min(settings.delta_max);
+        }
+        // eq. 18: accept when the model agrees. Then f decreases (Lemma 4) up to the rounding guard
+        // `reg` in rho, which lets converged iterates move by rounding-level amounts (as manopt).
+        let accepted = rho > settings.rho_prime && model_decrease > 0.0;
+        if accepted {
+            let f_old = f;
+            x = x_prop;
+            f = problem.linearize(&x, &mut grad);
+            grad_norm = dot(&grad, &grad).sqrt();
+            if let Some(tol) = settings.rel_decrease_tol
+                && (f_old - f) <= tol * f_old.abs()
+            {
+                stop = Some(StopReason::RelativeDecrease);
+            }
+        }
+        let info = IterInfo {
+            k,
+            time_s: start.elapsed().as_secs_f64(),
+            cost: f,
+            grad_norm,
+            radius: used_radius,
+            rho,
+            accepted,
+            inner_iterations: inner,
+            tcg_stop: Some(tcg_stop),
+        };
+        if !observer.observe(&info) && stop.is_none() {
+            stop = Some(StopReason::Interrupted);
+        }
+        history.push(info);
+    }
+    Ok(Report {
+        x,
+        stop: stop.unwrap_or(StopReason::MaxIterations),
+        iterations: k,
+        inner_iterations: total_inner,
+        cost: f,
+        grad_norm,
+        history,
+        time_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests;
