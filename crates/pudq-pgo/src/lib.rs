@@ -1,1 +1,464 @@
-//! placeholder
+//! PUDQ-RTR: planar pose-graph optimization over planar unit dual quaternions with the Riemannian
+//! trust-region method of Algorithm 1 (Warke et al., `../shared/papers/000_37339885ed749618.txt`).
+//!
+//! # The objective (eqs. 9-12, 76-78)
+//! `F(X) = 1/2 sum_(i,j) e_ij^T Omega_ij e_ij` with the tangent residual `e_ij = Log_1(r_ij)` and the
+//! manifold residual `r_ij = z_ij^-1 (+) x_i^-1 (+) x_j`. Eq. 9 writes `1/2 sum ||e||^2_Omega` and
+//! App. C writes `sum 1/2 e^T Omega e`: the same number. Under the `se2` information reading
+//! (`Omega_p = 4 B Omega_s B^T`, eq. 91) it equals `1/2 sum ||Log_SE(2)(z^-1 x_i^-1 x_j)||^2_Omega_s`,
+//! GTSAM's `BetweenFactor<Pose2>` error. The anchor vertex is held fixed (Sec. III).
+//!
+//! # Geometry
+//! `M^N` embedded in `R^4N` with the Euclidean metric (App. B). Tangent vectors are stored in the
+//! orthonormal basis `E_x` of [`pudq::Pudq::tangent_basis`]: 3 numbers per free vertex, with the same
+//! inner product as the embedded vectors, so gradient norms, trust-region radii and tCG iterates are
+//! those of the paper. The Riemannian gradient is `P_x dF` (eq. 92) = `E_x E_x^T dF`, stored as
+//! `E_x^T dF`; the Jacobians of App. H restricted to the tangent spaces are `A_ij E_i` and `B_ij E_j`,
+//! computed by the chain rule through `Q_L`, `Q_R` (eqs. 36-38) and the derivative of `Log_1`; the
+//! Riemannian Gauss-Newton Hessian (eqs. 119-121) is `sum J^T Omega J` in that basis. The retraction
+//! is `Exp_x` (eq. 62).
+#![warn(missing_docs)]
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
+use posegraph::{GraphError, PoseGraph};
+use pudq::{Pose2, Pudq, euclidean_to_pudq_info, se2_to_pudq_info};
+use thiserror::Error;
+
+/// How the 3x3 information matrix stored in a g2o file is interpreted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InformationModel {
+    /// The stored matrix is se(2) Lie-algebra information in `(x, y, theta)` order:
+    /// `Omega_p = 4 B Omega_s B^T` (eq. 91). The default: it reproduces Table I.
+    Se2,
+    /// The stored matrix is information of the Euclidean error vector `(t, theta)`, converted by
+    /// eq. 86 at the measurement's heading.
+    Euclidean,
+}
+
+impl std::str::FromStr for InformationModel {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "se2" => Ok(InformationModel::Se2),
+            "euclidean" => Ok(InformationModel::Euclidean),
+            _ => Err(format!(
+                "unknown information model '{s}' (expected se2 or euclidean)"
+            )),
+        }
+    }
+}
+
+impl InformationModel {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            InformationModel::Se2 => "se2",
+            InformationModel::Euclidean => "euclidean",
+        }
+    }
+
+    /// The PUDQ-tangent information `Omega_p` of an edge.
+    pub fn pudq_information(&self, info: &Matrix3<f64>, measurement: &Pose2) -> Matrix3<f64> {
+        match self {
+            InformationModel::Se2 => se2_to_pudq_info(info),
+            // M_p(theta) is invertible for |theta| <= pi, where every wrapped heading lies.
+            InformationModel::Euclidean => {
+                euclidean_to_pudq_info(info, pudq::wrap_angle(measurement.theta))
+                    .unwrap_or_else(|| se2_to_pudq_info(info))
+            }
+        }
+    }
+}
+
+/// Preconditioner of the tCG inner solver.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preconditioner {
+    /// None: the paper's unpreconditioned tCG.
+    None,
+    /// Inverse of the 3x3 diagonal blocks of the Gauss-Newton matrix.
+    Jacobi,
+    /// Sparse Cholesky factorization of the Gauss-Newton matrix (faer), refactored each iteration.
+    Cholesky,
+}
+
+impl std::str::FromStr for Preconditioner {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Preconditioner::None),
+            "jacobi" => Ok(Preconditioner::Jacobi),
+            "cholesky" => Ok(Preconditioner::Cholesky),
+            _ => Err(format!(
+                "unknown preconditioner '{s}' (expected none, jacobi or cholesky)"
+            )),
+        }
+    }
+}
+
+impl Preconditioner {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Preconditioner::None => "none",
+            Preconditioner::Jacobi => "jacobi",
+            Preconditioner::Cholesky => "cholesky",
+        }
+    }
+}
+
+/// Settings of PUDQ-RTR: the trust-region parameters (paper defaults) and the modelling choices.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PgoSettings {
+    /// RTR / tCG parameters; defaults are the paper's (`eps_g = 1e-2`, `Delta_0 = 100`,
+    /// `Delta_bar = 1e6`, `rho' = 1e-2`, `kappa = 0.05`, `theta = 0.25`).
+    pub rtr: rtr::Settings,
+    /// Information reading. Default: [`InformationModel::Se2`].
+    pub information: InformationModel,
+    /// tCG preconditioner. Default: [`Preconditioner::Cholesky`] (fastest, measured; see README).
+    pub preconditioner: Preconditioner,
+}
+
+impl Default for PgoSettings {
+    fn default() -> Self {
+        PgoSettings {
+            rtr: rtr::Settings::default(),
+            information: InformationModel::Se2,
+            preconditioner: Preconditioner::Cholesky,
+        }
+    }
+}
+
+/// Errors of PUDQ-RTR (not converging is a status in the report, not an error).
+#[derive(Debug, Error)]
+pub enum PgoError {
+    /// The graph cannot be solved (empty, disconnected, ...).
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+    /// Invalid settings.
+    #[error(transparent)]
+    Settings(#[from] rtr::SettingsError),
+    /// An initial estimate of the wrong length or with non-finite poses.
+    #[error("invalid initial estimate: {0}")]
+    BadInitialEstimate(String),
+}
+
+/// One edge's data: endpoints, inverse measurement and PUDQ-tangent information.
+#[derive(Clone, Debug)]
+struct EdgeData {
+    i: usize,
+    j: usize,
+    z_inv: Pudq,
+    omega: Matrix3<f64>,
+}
+
+/// The PUDQ PGO problem (cost, gradient, Gauss-Newton Hessian, preconditioners) for [`rtr`].
+pub struct PudqPgo {
+    edges: Vec<EdgeData>,
+    /// Optimization-variable index of each vertex (`None` for the anchor).
+    free: Vec<Option<usize>>,
+    num_free: usize,
+    preconditioner: Preconditioner,
+    // Linearization at the last point.
+    jac_i: Vec<Matrix3<f64>>,
+    jac_j: Vec<Matrix3<f64>>,
+    residual: Vec<Vector3<f64>>,
+    pattern: Option<BlockPattern<3>>,
+    edge_slots: Vec<Option<(usize, bool)>>,
+    values: Option<BlockValues<3>>,
+    factor: Option<SpdFactor>,
+    jacobi: Vec<Matrix3<f64>>,
+    /// Number of times the Cholesky factorization failed and Jacobi was used instead.
+    pub cholesky_failures: usize,
+}
+
+impl PudqPgo {
+    /// Builds the problem for `graph` with the given information reading and preconditioner.
+    pub fn new(
+        graph: &PoseGraph,
+        information: InformationModel,
+        preconditioner: Preconditioner,
+    ) -> Result<Self, PgoError> {
+        graph.check_solvable("graph")?;
+        let n = graph.num_vertices();
+        let free: Vec<Option<usize>> = (0..n).map(|v| graph.free_index(v)).collect();
+        let edges: Vec<EdgeData> = graph
+            .edges
+            .iter()
+            .map(|e| EdgeData {
+                i: e.i,
+                j: e.j,
+                z_inv: Pudq::from_pose(&e.measurement).inverse(),
+                omega: information.pudq_information(&e.information, &e.measurement),
+            })
+            .collect();
+        let m = edges.len();
+        let (pattern, edge_slots) = if preconditioner == Preconditioner::Cholesky && n > 1 {
+            let mut b = BlockPatternBuilder::<3>::new(n - 1);
+            let slots = edges
+                .iter()
+                .map(|e| match (free[e.i], free[e.j]) {
+                    (Some(a), Some(c)) => Some(b.push_off_diagonal(a, c)),
+                    _ => None,
+                })
+                .collect();
+            (Some(b.build().map_err(GraphError::LinearAlgebra)?), slots)
+        } else {
+            (None, vec![None; m])
+        };
+        let values = pattern.as_ref().map(|p| p.values());
+        Ok(PudqPgo {
+            edges,
+            num_free: n - 1,
+            free,
+            preconditioner,
+            jac_i: vec![Matrix3::zeros(); m],
+            jac_j: vec![Matrix3::zeros(); m],
+            residual: vec![Vector3::zeros(); m],
+            pattern,
+            edge_slots,
+            values,
+            factor: None,
+            jacobi: Vec::new(),
+            cholesky_failures: 0,
+        })
+    }
+
+    /// The tangent residuals `e_ij = Log_1(z_ij^-1 (+) x_i^-1 (+) x_j)` (eq. 11) at `x`.
+    pub fn residuals(&self, x: &[Pudq]) -> Vec<Vector3<f64>> {
+        self.edges
+            .iter()
+            .map(|e| e.z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log())
+            .collect()
+    }
+
+    /// The PUDQ-tangent information matrices of the edges.
+    pub fn informations(&self) -> Vec<Matrix3<f64>> {
+        self.edges.iter().map(|e| e.omega).collect()
+    }
+
+    /// Residual and the tangent-basis Jacobians `(A_ij E_i, B_ij E_j)` of one edge (App. H by the
+    /// chain rule): with `a = z^-1 (+) x_i^-1`, `r = Q_L(a) x_j = Q_L(z^-1) Q_R(x_j) D x_i`,
+    /// `D = diag(1, -1, -1, -1)` (the inverse), and `d e / d r` = [`Pudq::log_jacobian`].
+    fn edge_linearization(e: &EdgeData, x: &[Pudq]) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        let (xi, xj) = (&x[e.i], &x[e.j]);
+        let a = e.z_inv.compose(&xi.inverse());
+        let r = a.compose(xj);
+        let jl = r.log_jacobian();
+        let d = Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, -1.0));
+        let dr_dxi = e.z_inv.q_left() * xj.q_right() * d;
+        let ja = jl * dr_dxi * xi.tangent_basis();
+        let jb = jl * a.q_left() * xj.tangent_basis();
+        (r.log(), ja, jb)
+    }
+
+    fn tangent_index(&self, v: usize) -> Option<usize> {
+        self.free[v].map(|f| 3 * f)
+    }
+}
+
+fn add3(out: &mut [f64], at: Option<usize>, v: &Vector3<f64>) {
+    if let Some(k) = at {
+        out[k] += v[0];
+        out[k + 1] += v[1];
+        out[k + 2] += v[2];
+    }
+}
+
+fn get3(v: &[f64], at: Option<usize>) -> Vector3<f64> {
+    match at {
+        Some(k) => Vector3::new(v[k], v[k + 1], v[k + 2]),
+        None => Vector3::zeros(),
+    }
+}
+
+impl rtr::Problem for PudqPgo {
+    type Point = Vec<Pudq>;
+
+    fn tangent_len(&self) -> usize {
+        3 * self.num_free
+    }
+
+    fn cost(&mut self, x: &Vec<Pudq>) -> f64 {
+        self.edges
+            .iter()
+            .map(|e| {
+                let r = e.z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log();
+                0.5 * r.dot(&(e.omega * r))
+            })
+            .sum()
+    }
+
+    fn linearize(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> f64 {
+        grad.iter_mut().for_each(|g| *g = 0.0);
+        let mut f = 0.0;
+        for (k, e) in self.edges.iter().enumerate() {
+            let (r, ja, jb) = Self::edge_linearization(e, x);
+            let w = e.omega * r;
+            f += 0.5 * r.dot(&w);
+            // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
+            add3(grad, self.tangent_index(e.i), &(ja.transpose() * w));
+            add3(grad, self.tangent_index(e.j), &(jb.transpose() * w));
+            self.residual[k] = r;
+            self.jac_i[k] = ja;
+            self.jac_j[k] = jb;
+        }
+        match self.preconditioner {
+            Preconditioner::None => {}
+            Preconditioner::Jacobi => self.build_jacobi(),
+            Preconditioner::Cholesky => self.build_cholesky(),
+        }
+        f
+    }
+
+    fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
+        // Riemannian Gauss-Newton operator (eqs. 119-121), matrix-free.
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for (k, e) in self.edges.iter().enumerate() {
+            let (ti, tj) = (self.tangent_index(e.i), self.tangent_index(e.j));
+            let u = self.jac_i[k] * get3(v, ti) + self.jac_j[k] * get3(v, tj);
+            let w = e.omega * u;
+            add3(out, ti, &(self.jac_i[k].transpose() * w));
+            add3(out, tj, &(self.jac_j[k].transpose() * w));
+        }
+    }
+
+    fn precondition(&self, r: &[f64], out: &mut [f64]) {
+        match (&self.preconditioner, &self.factor) {
+            (Preconditioner::Cholesky, Some(f)) => {
+                out.copy_from_slice(r);
+                f.solve_in_place(out);
+            }
+            (Preconditioner::None, _) => out.copy_from_slice(r),
+            // Jacobi, or Cholesky whose factorization failed at this point.
+            _ => {
+                for (b, m) in self.jacobi.iter().enumerate() {
+                    let y = m * Vector3::new(r[3 * b], r[3 * b + 1], r[3 * b + 2]);
+                    out[3 * b..3 * b + 3].copy_from_slice(y.as_slice());
+                }
+            }
+        }
+    }
+
+    fn retract(&self, x: &Vec<Pudq>, v: &[f64]) -> Vec<Pudq> {
+        x.iter()
+            .enumerate()
+            .map(|(k, xk)| match self.tangent_index(k) {
+                Some(t) => xk.retract(&Vector3::new(v[t], v[t + 1], v[t + 2])),
+                None => *xk,
+            })
+            .collect()
+    }
+}
+
+impl PudqPgo {
+    /// The 3x3 diagonal blocks of the Gauss-Newton matrix, per free vertex.
+    fn diagonal_blocks(&self) -> Vec<Matrix3<f64>> {
+        let mut d = vec![Matrix3::zeros(); self.num_free];
+        for (k, e) in self.edges.iter().enumerate() {
+            if let Some(f) = self.free[e.i] {
+                d[f] += self.jac_i[k].transpose() * e.omega * self.jac_i[k];
+            }
+            if let Some(f) = self.free[e.j] {
+                d[f] += self.jac_j[k].transpose() * e.omega * self.jac_j[k];
+            }
+        }
+        d
+    }
+
+    fn build_jacobi(&mut self) {
+        self.jacobi = self
+            .diagonal_blocks()
+            .into_iter()
+            .map(|m| {
+                // Cholesky inverse; a (numerically) singular block falls back to a scaled identity.
+                nalgebra::Cholesky::new(m)
+                    .map(|c| c.inverse())
+                    .unwrap_or_else(|| Matrix3::identity() / m.trace().abs().max(1.0))
+            })
+            .collect();
+    }
+
+    fn build_cholesky(&mut self) {
+        let (Some(pattern), Some(values)) = (&self.pattern, &mut self.values) else {
+            return;
+        };
+        values.clear();
+        for (k, e) in self.edges.iter().enumerate() {
+            let (ja, jb) = (&self.jac_i[k], &self.jac_j[k]);
+            let oa = e.omega * ja;
+            let ob = e.omega * jb;
+            if let Some(f) = self.free[e.i] {
+                values.add(pattern.diagonal(f), &(ja.transpose() * oa));
+            }
+            if let Some(f) = self.free[e.j] {
+                values.add(pattern.diagonal(f), &(jb.transpose() * ob));
+            }
+            if let Some((slot, transposed)) = self.edge_slots[k] {
+                // Block (i, j) = A^T Omega B (eq. 120).
+                let hij = ja.transpose() * ob;
+                values.add(slot, &if transposed { hij.transpose() } else { hij });
+            }
+        }
+        match pattern.factor(values) {
+            Ok(f) => self.factor = Some(f),
+            Err(_) => {
+                self.cholesky_failures += 1;
+                self.factor = None;
+                self.build_jacobi();
+            }
+        }
+    }
+
+    /// The Gauss-Newton matrix assembled as a sparse (lower-triangular) matrix in the tangent basis,
+    /// at the last linearized point; requires the Cholesky preconditioner's pattern.
+    pub fn gauss_newton_matrix(&self) -> Option<faer::sparse::SparseColMat<usize, f64>> {
+        Some(self.pattern.as_ref()?.matrix(self.values.as_ref()?))
+    }
+}
+
+/// Result of a PUDQ-RTR run.
+#[derive(Clone, Debug)]
+pub struct PgoResult {
+    /// The estimate, as planar poses in the graph's vertex order.
+    pub poses: Vec<Pose2>,
+    /// The trust-region report (iterations, costs, gradient norms, stop reason, timing).
+    pub report: rtr::Report<Vec<Pudq>>,
+    /// Outer iterations at which the Cholesky preconditioner failed and Jacobi was used.
+    pub cholesky_failures: usize,
+}
+
+/// Runs PUDQ-RTR (Algorithm 1) on `graph` from the initial poses `init`.
+pub fn solve(
+    graph: &PoseGraph,
+    init: &[Pose2],
+    settings: &PgoSettings,
+    observer: &mut dyn rtr::Observer,
+) -> Result<PgoResult, PgoError> {
+    settings.rtr.validate()?;
+    if init.len() != graph.num_vertices() {
+        return Err(PgoError::BadInitialEstimate(format!(
+            "{} poses for {} vertices",
+            init.len(),
+            graph.num_vertices()
+        )));
+    }
+    if let Some(k) = init.iter().position(|p| !p.is_finite()) {
+        return Err(PgoError::BadInitialEstimate(format!(
+            "pose of vertex {} is not finite",
+            graph.vertices[k].id
+        )));
+    }
+    let mut problem = PudqPgo::new(graph, settings.information, settings.preconditioner)?;
+    let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let report = rtr::solve(&mut problem, x0, &settings.rtr, observer)?;
+    let poses = report.x.iter().map(Pudq::to_pose).collect();
+    Ok(PgoResult {
+        poses,
+        report,
+        cholesky_failures: problem.cholesky_failures,
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,308 @@
+use super::*;
+use posegraph::{Edge, Vertex};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rtr::Problem;
+
+/// A random connected graph: a chain plus `extra` random edges, noisy measurements, random SPD
+/// information; vertex poses are the truth, returned separately perturbed as an estimate.
+pub(crate) fn random_graph(n: usize, extra: usize, seed: u64) -> (PoseGraph, Vec<Pose2>) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let truth: Vec<Pose2> = (0..n)
+        .map(|_| {
+            Pose2::new(
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-3.1..3.1),
+            )
+        })
+        .collect();
+    let mut pairs: Vec<(usize, usize)> = (0..n - 1).map(|k| (k, k + 1)).collect();
+    while pairs.len() < n - 1 + extra {
+        let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
+        if a != b {
+            pairs.push((a, b));
+        }
+    }
+    let edges = pairs
+        .into_iter()
+        .map(|(i, j)| {
+            let noise = Pose2::new(
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+            );
+            let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            Edge {
+                i,
+                j,
+                measurement: truth[i].between(&truth[j]).compose(&noise),
+                information: a * a.transpose() + Matrix3::identity(),
+            }
+        })
+        .collect();
+    let graph = PoseGraph {
+        vertices: truth
+            .iter()
+            .enumerate()
+            .map(|(k, p)| Vertex {
+                id: k as i64,
+                pose: *p,
+            })
+            .collect(),
+        edges,
+        ..Default::default()
+    };
+    let estimate = truth
+        .iter()
+        .map(|p| {
+            p.compose(&Pose2::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+            ))
+        })
+        .collect();
+    (graph, estimate)
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn random_tangent(n: usize, rng: &mut StdRng) -> Vec<f64> {
+    (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+}
+
+fn check_gradient_and_gauss_newton(graph: &PoseGraph, init: &[Pose2], info: InformationModel) {
+    let mut p = PudqPgo::new(graph, info, Preconditioner::Cholesky).unwrap();
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let n = p.tangent_len();
+    let mut g = vec![0.0; n];
+    let f0 = p.linearize(&x, &mut g);
+    assert!((f0 - p.cost(&x)).abs() <= 1e-12 * f0.abs());
+    let mut rng = StdRng::seed_from_u64(99);
+    for _ in 0..5 {
+        let v = random_tangent(n, &mut rng);
+        // Central differences of F along the retraction curve t -> Exp_x(t v).
+        let h = 1e-6;
+        let scaled = |s: f64| v.iter().map(|c| c * s).collect::<Vec<_>>();
+        let fp = p.cost(&p.retract(&x, &scaled(h)));
+        let fm = p.cost(&p.retract(&x, &scaled(-h)));
+        let fd = (fp - fm) / (2.0 * h);
+        let an = dot(&g, &v);
+        assert!(
+            (fd - an).abs() <= 1e-6 * an.abs().max(f0.abs()).max(1.0),
+            "grad: {fd} vs {an}"
+        );
+        // Taylor remainder slope 2 (manopt's check_gradient): halving t quarters the error.
+        let mut rem = |t: f64| (p.cost(&p.retract(&x, &scaled(t))) - f0 - t * an).abs();
+        let (r1, r2) = (rem(1e-3), rem(5e-4));
+        let slope = (r1 / r2).log2();
+        assert!((slope - 2.0).abs() < 0.2, "Taylor slope {slope}");
+    }
+    // Gauss-Newton form <u, H w> = sum (J u)^T Omega (J w), with J u from central differences of the
+    // tangent residuals along the retraction.
+    let omegas = p.informations();
+    for _ in 0..3 {
+        let u = random_tangent(n, &mut rng);
+        let w = random_tangent(n, &mut rng);
+        let jdir = |d: &[f64]| {
+            let h = 1e-6;
+            let dp: Vec<f64> = d.iter().map(|c| c * h).collect();
+            let dm: Vec<f64> = d.iter().map(|c| -c * h).collect();
+            let rp = p.residuals(&p.retract(&x, &dp));
+            let rm = p.residuals(&p.retract(&x, &dm));
+            rp.iter()
+                .zip(&rm)
+                .map(|(a, b)| (a - b) / (2.0 * h))
+                .collect::<Vec<_>>()
+        };
+        let (ju, jw) = (jdir(&u), jdir(&w));
+        let fd: f64 = ju
+            .iter()
+            .zip(&jw)
+            .zip(&omegas)
+            .map(|((a, b), o)| a.dot(&(o * b)))
+            .sum();
+        let mut hw = vec![0.0; n];
+        p.hess_vec(&w, &mut hw);
+        let an = dot(&u, &hw);
+        assert!(
+            (fd - an).abs() <= 1e-5 * an.abs().max(1.0),
+            "GN: {fd} vs {an}"
+        );
+        // Symmetry and positive semi-definiteness.
+        let mut hu = vec![0.0; n];
+        p.hess_vec(&u, &mut hu);
+        assert!((dot(&w, &hu) - an).abs() <= 1e-10 * an.abs().max(1.0));
+        assert!(dot(&u, &hu) >= 0.0);
+        // The Cholesky preconditioner inverts the assembled Gauss-Newton matrix: P H u = u.
+        let mut phu = vec![0.0; n];
+        p.precondition(&hu, &mut phu);
+        for k in 0..n {
+            assert!(
+                (phu[k] - u[k]).abs() < 1e-7 * (1.0 + u[k].abs()),
+                "P H u = u at {k}"
+            );
+        }
+    }
+    assert_eq!(p.cholesky_failures, 0);
+}
+
+#[test]
+fn derivatives_match_finite_differences_on_random_graphs() {
+    for seed in 0..5 {
+        let (g, init) = random_graph(30, 25, seed);
+        check_gradient_and_gauss_newton(&g, &init, InformationModel::Se2);
+        check_gradient_and_gauss_newton(&g, &init, InformationModel::Euclidean);
+    }
+}
+
+#[test]
+fn derivatives_match_finite_differences_on_a_published_file() {
+    let dir = posegraph::published_data_dir().expect("published datasets in ../shared");
+    let g = posegraph::read_g2o(dir.join("Grid1000_4.g2o"), &Default::default()).unwrap();
+    let init = posegraph::chordal_initialization(&g).unwrap();
+    check_gradient_and_gauss_newton(&g, &init, InformationModel::Se2);
+}
+
+#[test]
+fn se2_objective_is_half_the_se2_log_cost() {
+    // Under the se2 reading F = 1/2 sum ||Log_SE2(z^-1 x_i^-1 x_j)||^2_{Omega_s} (eq. 89, 91).
+    let (g, init) = random_graph(20, 10, 3);
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::None).unwrap();
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let f = p.cost(&x);
+    let direct: f64 = g
+        .edges
+        .iter()
+        .map(|e| {
+            let r = e
+                .measurement
+                .inverse()
+                .compose(&init[e.i].inverse())
+                .compose(&init[e.j]);
+            let l = r.log();
+            0.5 * l.dot(&(e.information * l))
+        })
+        .sum();
+    assert!((f - direct).abs() <= 1e-10 * direct, "{f} vs {direct}");
+}
+
+fn solve_tight(g: &PoseGraph, init: &[Pose2], pre: Preconditioner) -> PgoResult {
+    let s = PgoSettings {
+        preconditioner: pre,
+        rtr: rtr::Settings {
+            grad_tol: 1e-9,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    solve(g, init, &s, &mut rtr::Silent).unwrap()
+}
+
+#[test]
+fn all_preconditioners_reach_the_same_minimum() {
+    let (g, init) = random_graph(40, 30, 11);
+    let s = |pre| PgoSettings {
+        preconditioner: pre,
+        rtr: rtr::Settings {
+            grad_tol: 1e-8,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let costs: Vec<f64> = [
+        Preconditioner::None,
+        Preconditioner::Jacobi,
+        Preconditioner::Cholesky,
+    ]
+    .into_iter()
+    .map(|pre| {
+        let r = solve(&g, &init, &s(pre), &mut rtr::Silent).unwrap();
+        assert_eq!(r.report.stop, rtr::StopReason::GradientTolerance, "{pre:?}");
+        r.report.cost
+    })
+    .collect();
+    assert!(
+        (costs[0] - costs[1]).abs() < 1e-9 * costs[0]
+            && (costs[0] - costs[2]).abs() < 1e-9 * costs[0],
+        "{costs:?}"
+    );
+}
+
+#[test]
+fn pure_chain_solves_to_zero_cost_and_single_edge_works() {
+    let (mut g, init) = random_graph(25, 0, 5);
+    for pre in [
+        Preconditioner::None,
+        Preconditioner::Jacobi,
+        Preconditioner::Cholesky,
+    ] {
+        let r = solve_tight(&g, &init, pre);
+        assert!(r.report.cost < 1e-12, "{pre:?}: {}", r.report.cost);
+    }
+    g.vertices.truncate(2);
+    g.edges.truncate(1);
+    for pre in [
+        Preconditioner::None,
+        Preconditioner::Jacobi,
+        Preconditioner::Cholesky,
+    ] {
+        let r = solve_tight(&g, &init[..2], pre);
+        assert!(r.report.cost < 1e-12 && r.poses.iter().all(|p| p.is_finite()));
+    }
+}
+
+#[test]
+fn robust_to_pi_rotations_coincident_poses_and_extreme_information() {
+    let (mut g, _) = random_graph(12, 8, 8);
+    g.edges[0].measurement.theta = std::f64::consts::PI;
+    g.edges[1].measurement.theta = -std::f64::consts::PI;
+    g.edges[2].measurement = Pose2::new(0.0, 0.0, 0.0);
+    g.edges[3].information = Matrix3::identity() * 1e9;
+    g.edges[4].information = Matrix3::identity() * 1e-9;
+    g.edges[5].information = Matrix3::from_diagonal(&Vector3::new(1e9, 1e-9, 1.0));
+    // All vertices coincident at the origin, and heading exactly pi.
+    let init = vec![Pose2::new(0.0, 0.0, 0.0); 12];
+    let mut init_pi = init.clone();
+    init_pi[3].theta = std::f64::consts::PI;
+    for start in [init, init_pi] {
+        for info in [InformationModel::Se2, InformationModel::Euclidean] {
+            for pre in [
+                Preconditioner::None,
+                Preconditioner::Jacobi,
+                Preconditioner::Cholesky,
+            ] {
+                let s = PgoSettings {
+                    information: info,
+                    preconditioner: pre,
+                    rtr: rtr::Settings {
+                        max_iterations: 200,
+                        ..Default::default()
+                    },
+                };
+                let r = solve(&g, &start, &s, &mut rtr::Silent).unwrap();
+                assert!(
+                    r.report.cost.is_finite() && r.report.grad_norm.is_finite(),
+                    "{info:?} {pre:?}"
+                );
+                assert!(r.poses.iter().all(|p| p.is_finite()));
+                assert!(r.report.history.iter().all(|h| h.cost.is_finite()));
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_initial_estimates_are_errors() {
+    let (g, init) = random_graph(5, 2, 1);
+    assert!(matches!(
+        solve(&g, &init[..3], &PgoSettings::default(), &mut rtr::Silent),
+        Err(PgoError::BadInitialEstimate(_))
+    ));
+    let mut bad = init.clone();
+    bad[2].x = f64::NAN;
+    assert!(solve(&g, &bad, &PgoSettings::default(), &mut rtr::Silent).is_err());
+}
