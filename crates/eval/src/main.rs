@@ -1,1 +1,396 @@
-fn main() {}
+//! `pgo`: the command-line interface of pgo-bench.
+//!
+//! Every command prints human-readable text first and a one-line JSON summary as its last stdout line;
+//! errors go to stderr with a non-zero exit status.
+
+use clap::{Args, Parser, Subcommand};
+use posegraph::{InitMethod, PoseGraph, ReadOptions};
+use pudq_pgo::{InformationModel, PgoSettings, Preconditioner};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "pgo",
+    version,
+    about = "Planar pose-graph optimization benchmarks (PUDQ-RTR and baselines)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Summarize a g2o / TORO file: sizes, loop closures, parallel edges, connected components.
+    Info(InfoArgs),
+    /// Accuracy of an estimate against ground truth: RPE-L (eq. 31), RPE-E (eq. 32), ATE.
+    Eval(EvalArgs),
+    /// Compute an initial estimate and write it as g2o.
+    Init(InitArgs),
+    /// Solve a pose graph and write the estimate as g2o.
+    Solve(SolveArgs),
+}
+
+#[derive(Args)]
+struct ReadArgs {
+    /// Skip lines with unknown tags instead of failing on them.
+    #[arg(long)]
+    skip_unknown: bool,
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    /// The g2o / TORO file.
+    file: PathBuf,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// The estimate (g2o); must contain every vertex id of the truth file.
+    #[arg(long)]
+    estimate: PathBuf,
+    /// The ground truth (g2o); its edges are the pairs over which RPE is computed.
+    #[arg(long)]
+    truth: PathBuf,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+#[derive(Args)]
+struct InitArgs {
+    /// Initialization method.
+    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    method: InitMethod,
+    /// Seed of the random initialization.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Input pose graph (g2o / TORO).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output g2o file with the initial poses.
+    #[arg(long)]
+    output: PathBuf,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+#[derive(Args)]
+struct SolveArgs {
+    /// Solver.
+    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr"])]
+    solver: String,
+    /// Input pose graph (g2o / TORO).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output g2o file with the estimate.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Initialization (`file` = the VERTEX poses of the input).
+    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    init: InitMethod,
+    /// Seed of the random initialization.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// How the stored information matrices are read.
+    #[arg(long, default_value = "se2", value_parser = parse_information)]
+    information: InformationModel,
+    /// tCG preconditioner (`none` is the paper's unpreconditioned method).
+    #[arg(long, default_value = "cholesky", value_parser = parse_preconditioner)]
+    preconditioner: Preconditioner,
+    /// Gradient-norm tolerance eps_g.
+    #[arg(long, default_value_t = 1e-2)]
+    grad_tol: f64,
+    /// Maximum outer iterations.
+    #[arg(long, default_value_t = 1000)]
+    max_iterations: usize,
+    /// Wall-clock limit of the solve, in seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Ground truth (g2o): adds rpe_l, rpe_e and ate of the estimate to the summary.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Write the per-iteration trace (CSV) here.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Print one line per outer iteration.
+    #[arg(long)]
+    verbose: bool,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+fn parse_init(s: &str) -> Result<InitMethod, String> {
+    s.parse()
+}
+fn parse_information(s: &str) -> Result<InformationModel, String> {
+    s.parse()
+}
+fn parse_preconditioner(s: &str) -> Result<Preconditioner, String> {
+    s.parse()
+}
+
+type CmdResult = Result<serde_json::Value, Box<dyn std::error::Error>>;
+
+fn main() -> ExitCode {
+    // Die quietly on a closed pipe (`pgo ... | head`) like other command-line tools.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(a) => info(a),
+        Command::Eval(a) => eval(a),
+        Command::Init(a) => init(a),
+        Command::Solve(a) => solve(a),
+    };
+    match result {
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn read(
+    path: &Path,
+    read: &ReadArgs,
+    require_connected: bool,
+) -> Result<PoseGraph, posegraph::GraphError> {
+    let g = posegraph::read_g2o(
+        path,
+        &ReadOptions {
+            skip_unknown: read.skip_unknown,
+            require_connected,
+        },
+    )?;
+    for (tag, n) in &g.skipped_lines {
+        eprintln!(
+            "warning: {}: skipped {n} line(s) with unknown tag {tag}",
+            path.display()
+        );
+    }
+    Ok(g)
+}
+
+fn info(a: InfoArgs) -> CmdResult {
+    let t = Instant::now();
+    let g = read(&a.file, &a.read, false)?;
+    let read_s = t.elapsed().as_secs_f64();
+    let comps = g.components();
+    println!(
+        "{}: {} vertices, {} edges",
+        a.file.display(),
+        g.num_vertices(),
+        g.num_edges()
+    );
+    println!(
+        "  {} loop closures, {} parallel edges, {} connected component(s), read in {:.3} s",
+        g.num_loop_closures(),
+        g.num_parallel_edges(),
+        comps.len(),
+        read_s
+    );
+    if comps.len() > 1 {
+        for c in comps.iter().take(10) {
+            println!(
+                "  component of {} vertices, e.g. id {}",
+                c.len(),
+                g.vertices[c[0]].id
+            );
+        }
+    }
+    Ok(json!({
+        "file": a.file.display().to_string(),
+        "vertices": g.num_vertices(),
+        "edges": g.num_edges(),
+        "loop_closures": g.num_loop_closures(),
+        "parallel_edges": g.num_parallel_edges(),
+        "components": comps.len(),
+        "component_sizes": comps.iter().map(|c| c.len()).collect::<Vec<_>>(),
+        "fixed": g.fixed.iter().map(|&v| g.vertices[v].id).collect::<Vec<_>>(),
+        "read_time_s": read_s,
+    }))
+}
+
+/// Metrics of `estimate` (a graph with the same vertex ids) against `truth`.
+fn metrics(
+    estimate: &PoseGraph,
+    truth: &PoseGraph,
+) -> Result<posegraph::Metrics, posegraph::GraphError> {
+    let map = truth.match_vertices(estimate)?;
+    let est: Vec<_> = map.iter().map(|&k| estimate.vertices[k].pose).collect();
+    Ok(posegraph::evaluate(truth, &est, &truth.poses()))
+}
+
+fn eval(a: EvalArgs) -> CmdResult {
+    let est = read(&a.estimate, &a.read, false)?;
+    let truth = read(&a.truth, &a.read, false)?;
+    let m = metrics(&est, &truth)
+        .map_err(|e| format!("{} vs {}: {e}", a.estimate.display(), a.truth.display()))?;
+    println!(
+        "{} vs {} over {} edges: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+        a.estimate.display(),
+        a.truth.display(),
+        truth.num_edges(),
+        m.rpe_l,
+        m.rpe_e,
+        m.ate
+    );
+    Ok(json!({"rpe_l": m.rpe_l, "rpe_e": m.rpe_e, "ate": m.ate, "edges": truth.num_edges()}))
+}
+
+fn init(a: InitArgs) -> CmdResult {
+    let g = read(&a.input, &a.read, true)?;
+    let t = Instant::now();
+    let poses = posegraph::initialize(&g, a.method, a.seed)?;
+    let time_s = t.elapsed().as_secs_f64();
+    posegraph::write_g2o(&g.with_poses(&poses), &a.output)?;
+    println!(
+        "{} initialization of {} ({} vertices) in {:.4} s -> {}",
+        a.method.name(),
+        a.input.display(),
+        g.num_vertices(),
+        time_s,
+        a.output.display()
+    );
+    Ok(json!({
+        "method": a.method.name(),
+        "vertices": g.num_vertices(),
+        "edges": g.num_edges(),
+        "time_s": time_s,
+        "output": a.output.display().to_string(),
+    }))
+}
+
+/// Prints one manopt-style line per outer iteration.
+fn print_iteration(i: &rtr::IterInfo) -> bool {
+    if i.k == 0 {
+        println!(
+            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  radius {:.3e}",
+            0, i.cost, i.grad_norm, i.radius
+        );
+    } else {
+        println!(
+            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  {}  rho {:+.3e}  radius {:.3e}  inner {:>4}  {:?}",
+            i.k,
+            i.cost,
+            i.grad_norm,
+            if i.accepted { "acc" } else { "REJ" },
+            i.rho,
+            i.radius,
+            i.inner_iterations,
+            i.tcg_stop.expect("set after iteration 0")
+        );
+    }
+    true
+}
+
+fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        w,
+        "k,time_s,cost,grad_norm,radius,rho,accepted,inner_iterations,tcg_stop"
+    )?;
+    for h in history {
+        let rho = if h.rho.is_finite() {
+            h.rho.to_string()
+        } else {
+            String::new()
+        };
+        let stop = h.tcg_stop.map(|s| format!("{s:?}")).unwrap_or_default();
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{},{},{}",
+            h.k, h.time_s, h.cost, h.grad_norm, h.radius, rho, h.accepted, h.inner_iterations, stop
+        )?;
+    }
+    w.flush()
+}
+
+fn solve(a: SolveArgs) -> CmdResult {
+    let g = read(&a.input, &a.read, true)?;
+    let t = Instant::now();
+    let init = posegraph::initialize(&g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let settings = PgoSettings {
+        rtr: rtr::Settings {
+            grad_tol: a.grad_tol,
+            max_iterations: a.max_iterations,
+            time_limit: a.time_limit,
+            ..Default::default()
+        },
+        information: a.information,
+        preconditioner: a.preconditioner,
+    };
+    let mut printer = print_iteration;
+    let mut silent = rtr::Silent;
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let result = pudq_pgo::solve(&g, &init, &settings, observer)?;
+    let r = &result.report;
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&result.poses), out)?;
+    }
+    if let Some(trace) = &a.trace {
+        write_trace(trace, &r.history).map_err(|e| format!("{}: {e}", trace.display()))?;
+    }
+    println!(
+        "{}: {} init {:.4} s; pudq-rtr ({} information, {} preconditioner): {} iterations, {} inner, cost {:.10e}, |grad| {:.3e}, {:.4} s, stop: {}",
+        a.input.display(),
+        a.init.name(),
+        init_s,
+        a.information.name(),
+        a.preconditioner.name(),
+        r.iterations,
+        r.inner_iterations,
+        r.cost,
+        r.grad_norm,
+        r.time_s,
+        r.stop.name()
+    );
+    if result.cholesky_failures > 0 {
+        eprintln!(
+            "warning: the Cholesky preconditioner failed {} time(s); Jacobi was used there",
+            result.cholesky_failures
+        );
+    }
+    let mut summary = json!({
+        "solver": "pudq-rtr",
+        "iterations": r.iterations,
+        "inner_iterations": r.inner_iterations,
+        "cost": r.cost,
+        "grad_norm": r.grad_norm,
+        "time_s": r.time_s,
+        "stop": r.stop.name(),
+        "init": a.init.name(),
+        "init_time_s": init_s,
+        "information": a.information.name(),
+        "preconditioner": a.preconditioner.name(),
+    });
+    if let Some(tp) = &a.truth {
+        let truth = read(tp, &a.read, false)?;
+        let m = metrics(&g.with_poses(&result.poses), &truth)?;
+        println!(
+            "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+            tp.display(),
+            m.rpe_l,
+            m.rpe_e,
+            m.ate
+        );
+        summary["rpe_l"] = json!(m.rpe_l);
+        summary["rpe_e"] = json!(m.rpe_e);
+        summary["ate"] = json!(m.ate);
+    }
+    Ok(summary)
+}

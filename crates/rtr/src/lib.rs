@@ -86,6 +86,11 @@ pub struct Settings {
     /// Also stop when an accepted step decreases the cost by less than this fraction of it
     /// (SE-Sync's `rel_func_decrease_tol`). Default `None` (the paper stops on the gradient only).
     pub rel_decrease_tol: Option<f64>,
+    /// Rounding guard of eq. 16: both the actual and the predicted decrease are shifted by
+    /// `rho_regularization * eps * max(1, |f|)` so that rho stays meaningful when both are at the
+    /// rounding level of `f`. manopt uses 1e3; that shift can exceed the predicted decrease on
+    /// large-cost problems and make rho accept steps the cost does not confirm. Default `10`.
+    pub rho_regularization: f64,
 }
 
 impl Default for Settings {
@@ -101,6 +106,7 @@ impl Default for Settings {
             max_inner_iterations: None,
             time_limit: None,
             rel_decrease_tol: None,
+            rho_regularization: 10.0,
         }
     }
 }
@@ -154,6 +160,12 @@ impl Settings {
         if let Some(t) = self.time_limit {
             check(t > 0.0, "time_limit", t, "must be > 0")?;
         }
+        check(
+            self.rho_regularization >= 0.0,
+            "rho_regularization",
+            self.rho_regularization,
+            "must be >= 0",
+        )?;
         if let Some(t) = self.rel_decrease_tol {
             check(t >= 0.0, "rel_decrease_tol", t, "must be >= 0")?;
         }
@@ -459,8 +471,8 @@ pub fn solve<P: Problem>(
         total_inner += inner;
         let x_prop = problem.retract(&x, &tcg.eta);
         let f_prop = problem.cost(&x_prop);
-        // eq. 16, with manopt's rounding guard: both terms shifted by max(1, |f|) * eps * 1e3.
-        let reg = f.abs().max(1.0) * f64::EPSILON * 1e3;
+        // eq. 16, with a rounding guard on both terms (see `Settings::rho_regularization`).
+        let reg = f.abs().max(1.0) * f64::EPSILON * settings.rho_regularization;
         let model_decrease = -dot(&grad, &tcg.eta) - 0.5 * dot(&tcg.eta, &tcg.heta);
         let rho = if f_prop.is_finite() {
             (f - f_prop + reg) / (model_decrease + reg)

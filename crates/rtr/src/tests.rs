@@ -109,7 +109,7 @@ fn finds_the_smallest_eigenvalue_with_and_without_preconditioner() {
         assert!((r.cost - lambda).abs() < 1e-12, "{} vs {lambda}", r.cost);
         assert!(r.grad_norm <= 1e-7);
         // Monotone decrease over accepted iterates (Lemma 4), up to the rounding guard of rho.
-        let guard = |f: f64| f.abs().max(1.0) * f64::EPSILON * 1e3;
+        let guard = |f: f64| f.abs().max(1.0) * f64::EPSILON * s.rho_regularization;
         assert!(
             costs.windows(2).all(|w| w[1] <= w[0] + guard(w[0])),
             "{costs:?}"
