@@ -356,7 +356,7 @@ fn solve(a: SolveArgs) -> CmdResult {
         r.inner_iterations,
         r.cost,
         r.grad_norm,
-        r.time_s,
+        result.time_s,
         r.stop.name()
     );
     if result.cholesky_failures > 0 {
@@ -371,7 +371,8 @@ fn solve(a: SolveArgs) -> CmdResult {
         "inner_iterations": r.inner_iterations,
         "cost": r.cost,
         "grad_norm": r.grad_norm,
-        "time_s": r.time_s,
+        "time_s": result.time_s,
+        "setup_time_s": result.setup_time_s,
         "stop": r.stop.name(),
         "init": a.init.name(),
         "init_time_s": init_s,

@@ -4,11 +4,12 @@
 //! once from the block pairs; each numeric factorization then only refills values, as faer intends
 //! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::{MatMut, Side};
+use faer::{Conj, MatMut, Par, Side};
 use nalgebra::SMatrix;
+use std::sync::Arc;
 
 /// Pattern of a symmetric matrix made of `B x B` blocks; only the lower triangle is stored.
 ///
@@ -22,7 +23,7 @@ pub struct BlockPattern<const B: usize> {
     pairs: Vec<(usize, usize)>,
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
-    llt: SymbolicLlt<usize>,
+    llt: Arc<SymbolicCholesky<usize>>,
 }
 
 /// Values of the blocks of a [`BlockPattern`], in slot order.
@@ -99,14 +100,19 @@ impl<const B: usize> BlockPatternBuilder<B> {
         }
         let (symbolic, argsort) =
             SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))?;
-        let llt =
-            SymbolicLlt::try_new(symbolic.as_ref(), Side::Lower).map_err(|e| format!("{e:?}"))?;
+        let llt = factorize_symbolic_cholesky(
+            symbolic.as_ref(),
+            Side::Lower,
+            Default::default(),
+            Default::default(),
+        )
+        .map_err(|e| format!("{e:?}"))?;
         Ok(BlockPattern {
             nblocks: self.nblocks,
             pairs: self.pairs,
             symbolic,
             argsort,
-            llt,
+            llt: Arc::new(llt),
         })
     }
 }
@@ -145,28 +151,76 @@ impl<const B: usize> BlockPattern<B> {
             .expect("values match the pattern by construction")
     }
 
-    /// Numeric Cholesky factorization with the stored symbolic analysis.
+    /// Numeric Cholesky factorization with the stored symbolic analysis (a new factor).
     pub fn factor(&self, values: &BlockValues<B>) -> Result<SpdFactor, String> {
+        let mut f = SpdFactor::new(self.llt.clone());
+        self.refactor(values, &mut f)?;
+        Ok(f)
+    }
+
+    /// Numeric Cholesky factorization into an existing factor, reusing its buffers.
+    pub fn refactor(&self, values: &BlockValues<B>, f: &mut SpdFactor) -> Result<(), String> {
+        if !Arc::ptr_eq(&self.llt, &f.symbolic) {
+            *f = SpdFactor::new(self.llt.clone());
+        }
+        f.valid = false;
         let m = self.matrix(values);
-        let llt =
-            Llt::try_new_with_symbolic(self.llt.clone(), m.as_ref(), Side::Lower).map_err(|e| {
+        let stack = MemStack::new(&mut f.scratch);
+        f.symbolic
+            .factorize_numeric_llt::<f64>(
+                &mut f.numeric,
+                m.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                stack,
+                Default::default(),
+            )
+            .map_err(|e| {
                 format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
             })?;
-        Ok(SpdFactor { llt })
+        f.valid = true;
+        Ok(())
     }
 }
 
-/// A numeric sparse Cholesky factorization.
+/// A numeric sparse Cholesky factorization, with its buffers kept for refactorization.
 pub struct SpdFactor {
-    llt: Llt<usize, f64>,
+    symbolic: Arc<SymbolicCholesky<usize>>,
+    numeric: Vec<f64>,
+    scratch: MemBuffer,
+    valid: bool,
 }
 
 impl SpdFactor {
-    /// Solves `A x = b` in place.
+    fn new(symbolic: Arc<SymbolicCholesky<usize>>) -> Self {
+        let numeric = vec![0.0; symbolic.len_val()];
+        let req = symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default());
+        SpdFactor {
+            symbolic,
+            numeric,
+            scratch: MemBuffer::new(req),
+            valid: false,
+        }
+    }
+
+    /// `true` when the last factorization succeeded.
+    pub fn is_valid(&self) -> bool {
+        self.valid
+    }
+
+    /// Solves `A x = b` in place (the factorization must be valid).
     pub fn solve_in_place(&self, rhs: &mut [f64]) {
+        debug_assert!(self.valid);
         let n = rhs.len();
-        self.llt
-            .solve_in_place(MatMut::from_column_major_slice_mut(rhs, n, 1));
+        let llt = LltRef::new(&self.symbolic, &self.numeric);
+        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            Par::Seq,
+            MemStack::new(&mut buf),
+        );
     }
 }
 

@@ -325,7 +325,7 @@ impl rtr::Problem for PudqPgo {
 
     fn precondition(&self, r: &[f64], out: &mut [f64]) {
         match (&self.preconditioner, &self.factor) {
-            (Preconditioner::Cholesky, Some(f)) => {
+            (Preconditioner::Cholesky, Some(f)) if f.is_valid() => {
                 out.copy_from_slice(r);
                 f.solve_in_place(out);
             }
@@ -400,13 +400,13 @@ impl PudqPgo {
                 values.add(slot, &if transposed { hij.transpose() } else { hij });
             }
         }
-        match pattern.factor(values) {
-            Ok(f) => self.factor = Some(f),
-            Err(_) => {
-                self.cholesky_failures += 1;
-                self.factor = None;
-                self.build_jacobi();
-            }
+        let result = match &mut self.factor {
+            Some(f) => pattern.refactor(values, f),
+            None => pattern.factor(values).map(|f| self.factor = Some(f)),
+        };
+        if result.is_err() {
+            self.cholesky_failures += 1;
+            self.build_jacobi();
         }
     }
 
@@ -426,6 +426,11 @@ pub struct PgoResult {
     pub report: rtr::Report<Vec<Pudq>>,
     /// Outer iterations at which the Cholesky preconditioner failed and Jacobi was used.
     pub cholesky_failures: usize,
+    /// Seconds spent building the problem (information conversion, sparsity pattern, symbolic
+    /// factorization) before the first iteration.
+    pub setup_time_s: f64,
+    /// Total seconds: setup plus the trust-region iterations.
+    pub time_s: f64,
 }
 
 /// Runs PUDQ-RTR (Algorithm 1) on `graph` from the initial poses `init`.
@@ -449,7 +454,9 @@ pub fn solve(
             graph.vertices[k].id
         )));
     }
+    let start = std::time::Instant::now();
     let mut problem = PudqPgo::new(graph, settings.information, settings.preconditioner)?;
+    let setup_time_s = start.elapsed().as_secs_f64();
     let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let report = rtr::solve(&mut problem, x0, &settings.rtr, observer)?;
     let poses = report.x.iter().map(Pudq::to_pose).collect();
@@ -457,6 +464,8 @@ pub fn solve(
         poses,
         report,
         cholesky_failures: problem.cholesky_failures,
+        setup_time_s,
+        time_s: start.elapsed().as_secs_f64(),
     })
 }
 
