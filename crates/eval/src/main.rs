@@ -82,7 +82,7 @@ struct InitArgs {
 #[derive(Args)]
 struct SolveArgs {
     /// Solver.
-    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr"])]
+    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr", "sesync", "cartan-sync", "sdp-exact"])]
     solver: String,
     /// Input pose graph (g2o / TORO).
     #[arg(long)]
@@ -319,8 +319,113 @@ fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
     w.flush()
 }
 
+/// Adds rpe_l, rpe_e and ate against `--truth` to a summary.
+fn add_truth_metrics(
+    a: &SolveArgs,
+    g: &PoseGraph,
+    poses: &[pudq::Pose2],
+    summary: &mut serde_json::Value,
+) -> Result<(), Box<dyn std::error::Error>> {
+    if let Some(tp) = &a.truth {
+        let truth = read(tp, &a.read, false)?;
+        let m = metrics(&g.with_poses(poses), &truth)?;
+        println!(
+            "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+            tp.display(),
+            m.rpe_l,
+            m.rpe_e,
+            m.ate
+        );
+        summary["rpe_l"] = json!(m.rpe_l);
+        summary["rpe_e"] = json!(m.rpe_e);
+        summary["ate"] = json!(m.ate);
+    }
+    Ok(())
+}
+
+fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    let (poses, mut summary) = if a.solver == "sdp-exact" {
+        let r = sesync::sdp::solve_sdp(g)?;
+        println!(
+            "{}: exact SDP (clarabel): status {}, value {:.10e}, rounded cost {:.10e}, eigenvalues of Z: {:.3e} {:.3e} {:.3e}, {:.3} s",
+            a.input.display(),
+            r.status,
+            r.value,
+            r.rounded_cost,
+            r.z_eigenvalues[0],
+            r.z_eigenvalues[1],
+            r.z_eigenvalues.get(2).copied().unwrap_or(0.0),
+            r.time_s
+        );
+        let summary = json!({
+            "solver": "sdp-exact", "iterations": r.iterations, "inner_iterations": 0,
+            "cost": r.rounded_cost, "sdp_value": r.value, "grad_norm": null, "time_s": r.time_s,
+            "stop": r.status, "certified": r.rank_two && (r.solved || r.status == "AlmostSolved"),
+            "raw_sdp_value": r.raw_value, "dual_value": r.dual_value,
+            "lambda_min": null, "rank": 2,
+        });
+        (r.poses, summary)
+    } else {
+        let form = if a.solver == "sesync" {
+            sesync::Formulation::Simplified
+        } else {
+            sesync::Formulation::Explicit
+        };
+        let mut s = sesync::SyncSettings::default();
+        s.rtr.grad_tol = a.grad_tol;
+        s.time_limit = a.time_limit;
+        let r = sesync::solve(g, form, &s)?;
+        if a.verbose {
+            for (rank, h) in &r.histories {
+                println!("rank {rank}:");
+                for i in h {
+                    print_iteration(i);
+                }
+            }
+        }
+        let t = &r.time;
+        println!(
+            "{}: {} staircase: {} at rank {}, lambda_min {:.3e}, SDP value {:.10e}, rounded cost {:.10e}, relative gap bound {:.3e}; {} iterations, {} inner; {:.3} s (data {:.3}, init {:.3}, staircase {:.3}, certification {:.3}, rounding {:.3})",
+            a.input.display(),
+            a.solver,
+            r.outcome.name(),
+            r.rank,
+            r.lambda_min,
+            r.sdp_value,
+            r.rounded_cost,
+            r.relative_gap,
+            r.iterations,
+            r.inner_iterations,
+            t.total,
+            t.data,
+            t.init,
+            t.staircase,
+            t.certification,
+            t.rounding
+        );
+        let last = r.histories.last().and_then(|(_, h)| h.last());
+        let summary = json!({
+            "solver": a.solver, "iterations": r.iterations, "inner_iterations": r.inner_iterations,
+            "cost": r.rounded_cost, "sdp_value": r.sdp_value, "grad_norm": last.map(|i| i.grad_norm),
+            "time_s": t.total, "stop": r.outcome.name(), "certified": r.certified,
+            "lambda_min": r.lambda_min, "rank": r.rank, "relative_gap": r.relative_gap,
+            "lower_bound": r.lower_bound,
+            "time_split": {"data": t.data, "init": t.init, "staircase": t.staircase, "certification": t.certification, "rounding": t.rounding},
+        });
+        (r.poses, summary)
+    };
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&poses), out)?;
+    }
+    add_truth_metrics(a, g, &poses, &mut summary)?;
+    Ok(summary)
+}
+
 fn solve(a: SolveArgs) -> CmdResult {
     let g = read(&a.input, &a.read, true)?;
+    if a.solver != "pudq-rtr" {
+        return solve_sync(&a, &g);
+    }
     let t = Instant::now();
     let init = posegraph::initialize(&g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();

@@ -164,6 +164,23 @@ impl PoseGraph {
         }
     }
 
+    /// The subgraph induced by the first `n` vertices (in index order): those vertices and the edges
+    /// among them. `FIX` marks on kept vertices are kept.
+    pub fn induced_subgraph(&self, n: usize) -> PoseGraph {
+        let n = n.min(self.vertices.len());
+        PoseGraph {
+            vertices: self.vertices[..n].to_vec(),
+            edges: self
+                .edges
+                .iter()
+                .filter(|e| e.i < n && e.j < n)
+                .cloned()
+                .collect(),
+            fixed: self.fixed.iter().copied().filter(|&f| f < n).collect(),
+            skipped_lines: self.skipped_lines.clone(),
+        }
+    }
+
     /// Matches `other`'s vertices to this graph's by id: `result[k]` = index in `other` of vertex `k`.
     pub fn match_vertices(&self, other: &PoseGraph) -> Result<Vec<usize>, GraphError> {
         self.vertices

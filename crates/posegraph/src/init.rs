@@ -162,9 +162,9 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
     }
     blocks.solve(&vals, &mut rhs)?;
     let mut theta = vec![0.0; n];
-    for v in 0..n {
+    for (v, th) in theta.iter_mut().enumerate() {
         if let Some(f) = graph.free_index(v) {
-            theta[v] = rhs[2 * f + 1].atan2(rhs[2 * f]);
+            *th = rhs[2 * f + 1].atan2(rhs[2 * f]);
         }
     }
 

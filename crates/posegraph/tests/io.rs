@@ -88,7 +88,8 @@ fn toro_lines_use_their_own_information_order() {
 #[test]
 fn malformed_lines_are_reported_with_line_and_reason() {
     let base = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
-    let cases: Vec<(String, usize, fn(&LineError) -> bool)> = vec![
+    type Case = (String, usize, fn(&LineError) -> bool);
+    let cases: Vec<Case> = vec![
         (format!("{base}EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n"), 3, |k| {
             matches!(
                 k,

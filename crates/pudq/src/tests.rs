@@ -208,6 +208,7 @@ fn log_is_continuous_across_the_wrap_points() {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)]
 fn log_is_half_the_se2_log_reordered() {
     // eq. 89: Log_PUDQ = 1/2 B Log_SE(2), against the independent SE(2) log of Pose2.
     let mut rng = StdRng::seed_from_u64(6);

@@ -1,0 +1,281 @@
+//! The isotropic problem data of SE-Sync for d = 2 (Rosen et al., IJRR 2019, Sec. 4).
+//!
+//! Cost of poses `(R_i, t_i)`:
+//! `sum_(i,j) kappa_ij ||R_j - R_i R~_ij||_F^2 + tau_ij ||t_j - t_i - R_i t~_ij||^2`.
+//! With `X = [t | R]` this is `tr(X M X^T)`; eliminating the translations gives the rotation-only
+//! `tr(R Q R^T)` with `Q = L(G~rho) + Sigma~ - V~^T L(W~tau)^+ V~` (eqs. 20-24 of the SE-Sync paper),
+//! where `L(G~rho)` is the rotational connection Laplacian, `L(W~tau)` the translation-weighted graph
+//! Laplacian, `V~ = sum tau a_e b_e^T` and `Sigma~ = sum tau b_e b_e^T`, `a_e = e_j - e_i`, `b_e` holding
+//! `t~_ij` in block `i`. No matrix is formed: products with `Q` and `M` are edge sums, and
+//! `L(W~tau)^+` is applied through a sparse Cholesky factor of `L + w e_0 e_0^T` (the Laplacian pinned
+//! at vertex 0, which on the range of `V~` gives `L^+` up to a constant that `V~^T` annihilates).
+
+use nalgebra::{Matrix2, Vector2};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, SpdFactor};
+use posegraph::{GraphError, PoseGraph};
+
+/// One isotropic measurement.
+#[derive(Clone, Debug)]
+pub struct IsoEdge {
+    /// Source vertex index.
+    pub i: usize,
+    /// Target vertex index.
+    pub j: usize,
+    /// Rotational weight `kappa`.
+    pub kappa: f64,
+    /// Translational weight `tau`.
+    pub tau: f64,
+    /// Measured rotation `R~_ij`.
+    pub rot: Matrix2<f64>,
+    /// Measured translation `t~_ij`.
+    pub t: Vector2<f64>,
+}
+
+/// SE-Sync's isotropic weights from a g2o information matrix, exactly as SE-Sync's `read_g2o_file`
+/// computes them for 2D: `tau = 2 / tr((I_tt)^-1)` with `I_tt = [[I11, I12], [I12, I22]]`, and
+/// `kappa = I33` (the information-divergence-minimizing isotropic approximations; the cross terms
+/// `I13`, `I23` are dropped). Returns `None` if the translational block is singular.
+pub fn isotropic_weights(info: &nalgebra::Matrix3<f64>) -> Option<(f64, f64)> {
+    let itt = Matrix2::new(info[(0, 0)], info[(0, 1)], info[(0, 1)], info[(1, 1)]);
+    let cov = itt.try_inverse()?;
+    let tau = 2.0 / cov.trace();
+    let kappa = info[(2, 2)];
+    (tau.is_finite() && tau > 0.0 && kappa > 0.0).then_some((kappa, tau))
+}
+
+fn rot(theta: f64) -> Matrix2<f64> {
+    let (s, c) = theta.sin_cos();
+    Matrix2::new(c, -s, s, c)
+}
+
+/// The problem data and the cached Laplacian factorization.
+pub struct SyncData {
+    /// Number of poses.
+    pub n: usize,
+    /// The isotropic measurements.
+    pub edges: Vec<IsoEdge>,
+    /// Pinned translation Laplacian `L(W~tau) + w e_0 e_0^T`, factored.
+    lap_factor: SpdFactor,
+    /// Per-vertex 3x3 block pattern `(t_i, R_i)` used for `M`-based matrices.
+    pub pattern3: BlockPattern<3>,
+    /// Slot and transposition flag of each edge's `(i, j)` block in `pattern3`.
+    pub slots3: Vec<(usize, bool)>,
+    /// Per-vertex 2x2 block pattern of the rotational connection Laplacian.
+    pub pattern2: BlockPattern<2>,
+    /// Slot and transposition flag of each edge's `(i, j)` block in `pattern2`.
+    pub slots2: Vec<(usize, bool)>,
+    /// Weight `w` pinning vertex 0's translation.
+    pub pin: f64,
+}
+
+impl SyncData {
+    /// Builds the data from a graph with SE-Sync's isotropic weights.
+    pub fn new(graph: &PoseGraph) -> Result<Self, GraphError> {
+        graph.check_solvable("graph")?;
+        let n = graph.num_vertices();
+        let mut edges = Vec::with_capacity(graph.num_edges());
+        for (k, e) in graph.edges.iter().enumerate() {
+            let (kappa, tau) = isotropic_weights(&e.information).ok_or_else(|| {
+                GraphError::LinearAlgebra(format!("edge {k}: singular translational information"))
+            })?;
+            edges.push(IsoEdge {
+                i: e.i,
+                j: e.j,
+                kappa,
+                tau,
+                rot: rot(e.measurement.theta),
+                t: e.measurement.translation(),
+            });
+        }
+        let pin = edges.iter().map(|e| e.tau).sum::<f64>() / edges.len() as f64;
+        // Translation Laplacian pinned at vertex 0.
+        let mut b1 = BlockPatternBuilder::<1>::new(n);
+        let slots1: Vec<(usize, bool)> = edges
+            .iter()
+            .map(|e| b1.push_off_diagonal(e.i, e.j))
+            .collect();
+        let p1 = b1.build().map_err(GraphError::LinearAlgebra)?;
+        let mut v1 = p1.values();
+        v1.add(0, &nalgebra::Matrix1::new(pin));
+        for (e, &(slot, _)) in edges.iter().zip(&slots1) {
+            v1.add(e.i, &nalgebra::Matrix1::new(e.tau));
+            v1.add(e.j, &nalgebra::Matrix1::new(e.tau));
+            v1.add(slot, &nalgebra::Matrix1::new(-e.tau));
+        }
+        let lap_factor = p1.factor(&v1).map_err(GraphError::LinearAlgebra)?;
+        let mut b3 = BlockPatternBuilder::<3>::new(n);
+        let slots3 = edges
+            .iter()
+            .map(|e| b3.push_off_diagonal(e.i, e.j))
+            .collect();
+        let pattern3 = b3.build().map_err(GraphError::LinearAlgebra)?;
+        let mut b2 = BlockPatternBuilder::<2>::new(n);
+        let slots2 = edges
+            .iter()
+            .map(|e| b2.push_off_diagonal(e.i, e.j))
+            .collect();
+        let pattern2 = b2.build().map_err(GraphError::LinearAlgebra)?;
+        Ok(SyncData {
+            n,
+            edges,
+            lap_factor,
+            pattern3,
+            slots3,
+            pattern2,
+            slots2,
+            pin,
+        })
+    }
+
+    /// Solves `(L(W~tau) + w e_0 e_0^T) s = b` in place.
+    pub fn laplacian_solve(&self, b: &mut [f64]) {
+        self.lap_factor.solve_in_place(b);
+    }
+
+    /// `out = Y Q` for `Y` an `r x 2n` matrix stored column-major (vertex `i` in columns `2i, 2i+1`).
+    pub fn q_product(&self, y: &[f64], r: usize, out: &mut [f64]) {
+        let n = self.n;
+        out.iter_mut().for_each(|o| *o = 0.0);
+        let col = |k: usize| &y[k * r..(k + 1) * r];
+        // T = Y V~^T (r x n), stored row-major so each row is solved in place.
+        let mut t = vec![0.0; r * n];
+        for e in &self.edges {
+            let (yi0, yi1, yj0, yj1) = (
+                col(2 * e.i),
+                col(2 * e.i + 1),
+                col(2 * e.j),
+                col(2 * e.j + 1),
+            );
+            let (rr, k, tau) = (&e.rot, e.kappa, e.tau);
+            for c in 0..r {
+                let yit = yi0[c] * e.t[0] + yi1[c] * e.t[1];
+                t[c * n + e.j] += tau * yit;
+                t[c * n + e.i] -= tau * yit;
+                // Y L(G~rho): block i += k (Y_i - Y_j R~^T), block j += k (Y_j - Y_i R~).
+                let (a0, a1) = (yi0[c], yi1[c]);
+                let (b0, b1) = (yj0[c], yj1[c]);
+                out[2 * e.i * r + c] +=
+                    k * (a0 - (b0 * rr[(0, 0)] + b1 * rr[(0, 1)])) + tau * yit * e.t[0];
+                out[(2 * e.i + 1) * r + c] +=
+                    k * (a1 - (b0 * rr[(1, 0)] + b1 * rr[(1, 1)])) + tau * yit * e.t[1];
+                out[2 * e.j * r + c] += k * (b0 - (a0 * rr[(0, 0)] + a1 * rr[(1, 0)]));
+                out[(2 * e.j + 1) * r + c] += k * (b1 - (a0 * rr[(0, 1)] + a1 * rr[(1, 1)]));
+            }
+        }
+        for c in 0..r {
+            self.laplacian_solve(&mut t[c * n..(c + 1) * n]);
+        }
+        // - S V~ with S = T L^+: block i -= tau (S_j - S_i) t~^T.
+        for e in &self.edges {
+            for c in 0..r {
+                let d = t[c * n + e.j] - t[c * n + e.i];
+                out[2 * e.i * r + c] -= e.tau * d * e.t[0];
+                out[(2 * e.i + 1) * r + c] -= e.tau * d * e.t[1];
+            }
+        }
+    }
+
+    /// `out = X M` for `X = [t_i | Y_i]_i`, an `r x 3n` matrix stored column-major (vertex `i` in
+    /// columns `3i` (translation), `3i+1, 3i+2` (rotation)); returns `tr(X M X^T)`.
+    pub fn m_product(&self, x: &[f64], r: usize, out: &mut [f64]) -> f64 {
+        out.iter_mut().for_each(|o| *o = 0.0);
+        let mut cost = 0.0;
+        let at = |v: usize, k: usize, c: usize| (3 * v + k) * r + c;
+        for e in &self.edges {
+            let (rr, kap, tau) = (&e.rot, e.kappa, e.tau);
+            for c in 0..r {
+                let (ti, tj) = (x[at(e.i, 0, c)], x[at(e.j, 0, c)]);
+                let (a0, a1) = (x[at(e.i, 1, c)], x[at(e.i, 2, c)]);
+                let (b0, b1) = (x[at(e.j, 1, c)], x[at(e.j, 2, c)]);
+                // Residual rows: res_R = y_j - y_i R~, res_t = t_j - t_i - y_i t~.
+                let r0 = b0 - (a0 * rr[(0, 0)] + a1 * rr[(1, 0)]);
+                let r1 = b1 - (a0 * rr[(0, 1)] + a1 * rr[(1, 1)]);
+                let rt = tj - ti - (a0 * e.t[0] + a1 * e.t[1]);
+                cost += kap * (r0 * r0 + r1 * r1) + tau * rt * rt;
+                out[at(e.j, 1, c)] += kap * r0;
+                out[at(e.j, 2, c)] += kap * r1;
+                out[at(e.i, 1, c)] -= kap * (r0 * rr[(0, 0)] + r1 * rr[(0, 1)]) + tau * rt * e.t[0];
+                out[at(e.i, 2, c)] -= kap * (r0 * rr[(1, 0)] + r1 * rr[(1, 1)]) + tau * rt * e.t[1];
+                out[at(e.j, 0, c)] += tau * rt;
+                out[at(e.i, 0, c)] -= tau * rt;
+            }
+        }
+        cost
+    }
+
+    /// The per-edge 6x6 quadratic form of `M` in the variables `(t_i, y_i, t_j, y_j)`, split into the
+    /// 3x3 blocks `(ii, ij, jj)`.
+    pub fn m_blocks(
+        e: &IsoEdge,
+    ) -> (
+        nalgebra::Matrix3<f64>,
+        nalgebra::Matrix3<f64>,
+        nalgebra::Matrix3<f64>,
+    ) {
+        use nalgebra::{SMatrix, Vector6};
+        // J_R = [0, -R~^T, 0, I2] (2x6), J_t = [-1, -t~^T, 1, 0, 0] (1x6).
+        let mut jr = SMatrix::<f64, 2, 6>::zeros();
+        let rt = e.rot.transpose();
+        for a in 0..2 {
+            for b in 0..2 {
+                jr[(a, 1 + b)] = -rt[(a, b)];
+            }
+            jr[(a, 4 + a)] = 1.0;
+        }
+        let jt = Vector6::new(-1.0, -e.t[0], -e.t[1], 1.0, 0.0, 0.0);
+        let m = e.kappa * jr.transpose() * jr + e.tau * jt * jt.transpose();
+        (
+            m.fixed_view::<3, 3>(0, 0).into_owned(),
+            m.fixed_view::<3, 3>(0, 3).into_owned(),
+            m.fixed_view::<3, 3>(3, 3).into_owned(),
+        )
+    }
+
+    /// Optimal translations for fixed rotations (SE-Sync's `recover_translations`), vertex 0 at the
+    /// origin: solves `L(W~tau) t_c = [V~ R^T]_c` for both coordinates.
+    pub fn recover_translations(&self, rotations: &[Matrix2<f64>]) -> Vec<Vector2<f64>> {
+        let n = self.n;
+        let mut rhs = vec![vec![0.0; n]; 2];
+        for e in &self.edges {
+            let d = rotations[e.i] * e.t;
+            for c in 0..2 {
+                rhs[c][e.j] += e.tau * d[c];
+                rhs[c][e.i] -= e.tau * d[c];
+            }
+        }
+        for r in rhs.iter_mut() {
+            self.laplacian_solve(r);
+        }
+        (0..n)
+            .map(|v| Vector2::new(rhs[0][v] - rhs[0][0], rhs[1][v] - rhs[1][0]))
+            .collect()
+    }
+
+    /// SE-Sync's objective of poses (rotations, translations).
+    pub fn pose_cost(&self, rotations: &[Matrix2<f64>], translations: &[Vector2<f64>]) -> f64 {
+        self.edges
+            .iter()
+            .map(|e| {
+                let (ri, rj) = (rotations[e.i], rotations[e.j]);
+                let dr = rj - ri * e.rot;
+                let dt = translations[e.j] - translations[e.i] - ri * e.t;
+                e.kappa * dr.norm_squared() + e.tau * dt.norm_squared()
+            })
+            .sum()
+    }
+
+    /// A Gershgorin-type upper bound on the largest eigenvalue of `L(G~rho)` (`rot_only`) or `M`.
+    pub fn lambda_max_bound(&self, rot_only: bool) -> f64 {
+        let mut row = vec![0.0; self.n];
+        for e in &self.edges {
+            let w = if rot_only {
+                2.0 * e.kappa
+            } else {
+                2.0 * e.kappa + e.tau * (1.0 + e.t.norm()).powi(2)
+            };
+            row[e.i] += w;
+            row[e.j] += w;
+        }
+        2.0 * row.iter().cloned().fold(0.0, f64::max)
+    }
+}
