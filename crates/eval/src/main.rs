@@ -3,6 +3,10 @@
 //! Every command prints human-readable text first and a one-line JSON summary as its last stdout line;
 //! errors go to stderr with a non-zero exit status.
 
+mod plots;
+mod report;
+mod table1;
+
 use clap::{Args, Parser, Subcommand};
 use posegraph::{InitMethod, PoseGraph, ReadOptions};
 use pudq_pgo::{InformationModel, PgoSettings, Preconditioner};
@@ -32,6 +36,37 @@ enum Command {
     Init(InitArgs),
     /// Solve a pose graph and write the estimate as g2o.
     Solve(SolveArgs),
+    /// Reproduce Table I: every dataset x trial x solver, with CSV, markdown table and figures.
+    Table1(Table1Args),
+}
+
+#[derive(Args)]
+struct Table1Args {
+    /// Folder in the published layout (`<name>_ground_truth.g2o`, `<name>_<k>.g2o`), e.g.
+    /// ../shared/datasets/planar_pgo. Default: the project's generated datasets.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Output folder for table1.csv, table1.md, figures, traces and estimates.
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+    /// Comma-separated datasets (Grid1000, M3500, city10000).
+    #[arg(long, value_delimiter = ',')]
+    datasets: Option<Vec<String>>,
+    /// Comma-separated solvers.
+    #[arg(long, value_delimiter = ',')]
+    solvers: Option<Vec<String>>,
+    /// Comma-separated trial numbers.
+    #[arg(long, value_delimiter = ',')]
+    trials: Option<Vec<usize>>,
+    /// Grid1000 only.
+    #[arg(long)]
+    quick: bool,
+    /// Recompute rows already in table1.csv.
+    #[arg(long)]
+    force: bool,
+    /// Per-run timeout in seconds (the run is killed and recorded with status `timeout`).
+    #[arg(long, default_value_t = 900.0)]
+    timeout: f64,
 }
 
 #[derive(Args)]
@@ -149,6 +184,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval(a),
         Command::Init(a) => init(a),
         Command::Solve(a) => solve(a),
+        Command::Table1(a) => table1_cmd(a),
     };
     match result {
         Ok(summary) => {
@@ -403,6 +439,18 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
             t.certification,
             t.rounding
         );
+        if let Some(trace) = &a.trace {
+            // One trace over all ranks, iterations numbered consecutively.
+            let mut all = Vec::new();
+            for (_, h) in &r.histories {
+                let base = all.len();
+                all.extend(h.iter().map(|i| rtr::IterInfo {
+                    k: base + i.k,
+                    ..i.clone()
+                }));
+            }
+            write_trace(trace, &all).map_err(|e| format!("{}: {e}", trace.display()))?;
+        }
         let last = r.histories.last().and_then(|(_, h)| h.last());
         let summary = json!({
             "solver": a.solver, "iterations": r.iterations, "inner_iterations": r.inner_iterations,
@@ -499,4 +547,113 @@ fn solve(a: SolveArgs) -> CmdResult {
         summary["ate"] = json!(m.ate);
     }
     Ok(summary)
+}
+
+fn table1_cmd(a: Table1Args) -> CmdResult {
+    let start = Instant::now();
+    let data_dir = match &a.data_dir {
+        Some(d) => d.clone(),
+        None => default_data_dir()?,
+    };
+    let data_label = if data_dir.join("manifest.json").is_file() {
+        "generated"
+    } else {
+        "published"
+    };
+    let datasets: Vec<String> = if a.quick {
+        vec!["Grid1000".to_string()]
+    } else {
+        a.datasets
+            .clone()
+            .unwrap_or_else(|| table1::DATASETS.iter().map(|s| s.to_string()).collect())
+    };
+    let solvers: Vec<String> = a
+        .solvers
+        .clone()
+        .unwrap_or_else(|| table1::SOLVERS.iter().map(|s| s.to_string()).collect());
+    for s in &solvers {
+        if !["pudq-rtr", "sesync", "cartan-sync", "sdp-exact"].contains(&s.as_str()) {
+            return Err(format!("unknown solver '{s}'").into());
+        }
+    }
+    println!(
+        "table1: {} datasets x {} solvers from {} ({data_label}) -> {}",
+        datasets.len(),
+        solvers.len(),
+        data_dir.display(),
+        a.out.display()
+    );
+    let sweep = table1::Sweep {
+        data_dir: data_dir.clone(),
+        data_label: data_label.to_string(),
+        out: a.out.clone(),
+        datasets: datasets.clone(),
+        solvers: solvers.clone(),
+        trials: a.trials.clone(),
+        force: a.force,
+        timeout: a.timeout,
+    };
+    let summary = table1::run(&sweep)?;
+    let md = report::render(&summary.rows, data_label, &solvers);
+    let md_path = a.out.join("table1.md");
+    std::fs::write(&md_path, &md).map_err(|e| format!("{}: {e}", md_path.display()))?;
+    let mut figures: Vec<PathBuf> = Vec::new();
+    match plots::fig4(&summary.rows, data_label, &a.out) {
+        Ok(f) => figures.extend(f),
+        Err(e) => eprintln!("warning: figure 4: {e}"),
+    }
+    // Figure 3 and the convergence figure on one representative trial.
+    let rep = ["M3500", "Grid1000", "city10000"]
+        .iter()
+        .find(|d| datasets.iter().any(|x| x == *d))
+        .map(|d| d.to_string());
+    if let Some(d) = rep {
+        let k = if summary.rows.iter().any(|r| r.dataset == d && r.trial == 2) {
+            2
+        } else {
+            1
+        };
+        let est = a
+            .out
+            .join("estimates")
+            .join(format!("{d}_{k}_pudq-rtr.g2o"));
+        let noisy = data_dir.join(format!("{d}_{k}.g2o"));
+        let truth = data_dir.join(format!("{d}_ground_truth.g2o"));
+        if est.is_file() {
+            let ro = ReadOptions::default();
+            let r = (|| -> Result<Vec<PathBuf>, Box<dyn std::error::Error>> {
+                let (g, e, t) = (
+                    posegraph::read_g2o(&noisy, &ro)?,
+                    posegraph::read_g2o(&est, &ro)?,
+                    posegraph::read_g2o(&truth, &ro)?,
+                );
+                plots::fig3(&g, &e, &t, &format!("{d}_{k}"), &a.out)
+            })();
+            match r {
+                Ok(f) => figures.extend(f),
+                Err(e) => eprintln!("warning: figure 3: {e}"),
+            }
+        }
+        match plots::convergence(&a.out, &d, k, &solvers) {
+            Ok(f) => figures.extend(f),
+            Err(e) => eprintln!("warning: convergence figure: {e}"),
+        }
+    }
+    print!("{md}");
+    Ok(json!({
+        "rows_run": summary.run,
+        "rows_skipped": summary.skipped,
+        "failures": summary.failures,
+        "wall_time_s": start.elapsed().as_secs_f64(),
+        "csv": summary.csv.display().to_string(),
+        "md": md_path.display().to_string(),
+        "figures": figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "data": data_label,
+        "data_dir": data_dir.display().to_string(),
+    }))
+}
+
+/// The project's generated datasets (made on first use by the generator).
+fn default_data_dir() -> Result<PathBuf, Box<dyn std::error::Error>> {
+    Err("no --data-dir given and the dataset generator is not available yet; run with --data-dir ../shared/datasets/planar_pgo".into())
 }

@@ -17,7 +17,7 @@ pub use init::{
     InitMethod, chordal_initialization, initialize, odometry_initialization, random_initialization,
 };
 pub use io::{ReadOptions, parse_g2o, read_g2o, write_g2o, write_g2o_to};
-pub use metrics::{Metrics, ate, evaluate, rpe_e, rpe_l};
+pub use metrics::{Metrics, align_rigid, ate, evaluate, rpe_e, rpe_l};
 
 /// Location of the published Table I datasets (`../shared/datasets/planar_pgo` beside the workspace
 /// root), overridable with the environment variable `PGO_PUBLISHED_DATA`. `None` if absent.

@@ -53,12 +53,12 @@ pub fn rpe_e(pairs: &[(usize, usize)], estimate: &[Pose2], truth: &[Pose2]) -> f
     (sum / pairs.len() as f64).sqrt()
 }
 
-/// ATE: RMSE of positions after the rigid 2D alignment (rotation + translation, no scale) that
-/// minimizes it, in closed form (Umeyama/Horn, as `evo` aligns).
-pub fn ate(estimate: &[Pose2], truth: &[Pose2]) -> f64 {
+/// The rigid 2D motion `g` (rotation + translation, no scale) minimizing
+/// `sum ||g * p_i - q_i||^2` over positions, in closed form (Umeyama/Horn, as `evo` aligns).
+pub fn align_rigid(estimate: &[Pose2], truth: &[Pose2]) -> Pose2 {
     let n = estimate.len().min(truth.len());
-    if n == 0 || estimate[..n] == truth[..n] {
-        return 0.0;
+    if n == 0 {
+        return Pose2::identity();
     }
     let mean = |ps: &[Pose2]| {
         let (sx, sy) = ps[..n]
@@ -78,12 +78,22 @@ pub fn ate(estimate: &[Pose2], truth: &[Pose2]) -> f64 {
     }
     let a = cross.atan2(dot);
     let (s, c) = a.sin_cos();
+    Pose2::new(tx - (c * ex - s * ey), ty - (s * ex + c * ey), a)
+}
+
+/// ATE: RMSE of positions after [`align_rigid`].
+pub fn ate(estimate: &[Pose2], truth: &[Pose2]) -> f64 {
+    let n = estimate.len().min(truth.len());
+    if n == 0 || estimate[..n] == truth[..n] {
+        return 0.0;
+    }
+    let g = align_rigid(estimate, truth);
+    let (s, c) = g.theta.sin_cos();
     let sum: f64 = estimate[..n]
         .iter()
         .zip(&truth[..n])
         .map(|(p, q)| {
-            let (px, py) = (p.x - ex, p.y - ey);
-            let (rx, ry) = (c * px - s * py + tx, s * px + c * py + ty);
+            let (rx, ry) = (c * p.x - s * p.y + g.x, s * p.x + c * p.y + g.y);
             (rx - q.x).powi(2) + (ry - q.y).powi(2)
         })
         .sum();

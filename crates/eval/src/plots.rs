@@ -1,0 +1,357 @@
+//! Figures (SVG and PNG) drawn only from files the sweep wrote: `table1.csv`, traces, estimates.
+
+use crate::table1::{DATASETS, Row};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use posegraph::PoseGraph;
+use std::error::Error;
+use std::path::{Path, PathBuf};
+
+type Res<T> = Result<T, Box<dyn Error>>;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Registers the bundled DejaVu Sans (plotters' `ab_glyph` text backend needs no system fonts).
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Draws `$body` (with `$area` bound to the root area) into `<stem>.svg` and `<stem>.png`; evaluates
+/// to both paths.
+macro_rules! both {
+    ($stem:expr, $size:expr, |$area:ident| $body:expr) => {{
+        register_font();
+        let stem: &Path = $stem;
+        let svg = stem.with_extension("svg");
+        let png = stem.with_extension("png");
+        {
+            let $area = SVGBackend::new(&svg, $size).into_drawing_area();
+            $area.fill(&WHITE)?;
+            $body?;
+            $area.present()?;
+        }
+        {
+            let $area = BitMapBackend::new(&png, $size).into_drawing_area();
+            $area.fill(&WHITE)?;
+            $body?;
+            $area.present()?;
+        }
+        Ok(vec![svg, png])
+    }};
+}
+
+/// A series for a line chart.
+struct Series {
+    name: String,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+}
+
+fn line_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[Series],
+    log_x: bool,
+    log_y: bool,
+) -> Res<()>
+where
+    DB::ErrorType: 'static,
+{
+    let pts = series.iter().flat_map(|s| s.points.iter().copied());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (1.0, 10.0, 1.0, 10.0);
+    }
+    let pad = |a: f64, b: f64, log: bool| {
+        if log {
+            (a / 1.5, b * 1.5)
+        } else {
+            let d = (b - a).abs().max(1e-9) * 0.08;
+            (a - d, b + d)
+        }
+    };
+    let (x0, x1) = pad(x0, x1, log_x);
+    let (y0, y1) = pad(y0, y1, log_y);
+    macro_rules! draw {
+        ($xr:expr, $yr:expr) => {{
+            let mut chart = ChartBuilder::on(area)
+                .caption(title, ("sans-serif", 22))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d($xr, $yr)?;
+            chart
+                .configure_mesh()
+                .x_desc(xlabel)
+                .y_desc(ylabel)
+                .x_label_formatter(&|v| {
+                    if log_x {
+                        format!("{v:.1e}")
+                    } else {
+                        format!("{v:.0}")
+                    }
+                })
+                .y_label_formatter(&|v| {
+                    if log_y {
+                        format!("{v:.0e}")
+                    } else {
+                        format!("{v:.1}")
+                    }
+                })
+                .label_style(("sans-serif", 14))
+                .draw()?;
+            for s in series {
+                let c = s.color;
+                chart
+                    .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))?
+                    .label(s.name.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                    });
+                chart.draw_series(s.points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()?;
+        }};
+    }
+    match (log_x, log_y) {
+        (true, true) => draw!((x0..x1).log_scale(), (y0..y1).log_scale()),
+        (true, false) => draw!((x0..x1).log_scale(), y0..y1),
+        (false, true) => draw!(x0..x1, (y0..y1).log_scale()),
+        (false, false) => draw!(x0..x1, y0..y1),
+    }
+    Ok(())
+}
+
+/// Figure 4 analogue: percent reduction of RPE-L by PUDQ-RTR relative to SE-Sync vs sigma_w.
+pub fn fig4(rows: &[Row], data_label: &str, out: &Path) -> Res<Vec<PathBuf>> {
+    let mut series = Vec::new();
+    for (k, d) in DATASETS.iter().enumerate() {
+        let mut pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.data == data_label && r.dataset == *d && r.solver == "pudq-rtr")
+            .filter_map(|p| {
+                let s = rows.iter().rev().find(|s| {
+                    s.data == data_label
+                        && s.dataset == p.dataset
+                        && s.trial == p.trial
+                        && s.solver == "sesync"
+                })?;
+                let (a, b) = (p.rpe_l?, s.rpe_l?);
+                Some((p.sigma_w, 100.0 * (b - a) / b))
+            })
+            .collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        pts.dedup_by(|a, b| a.0 == b.0);
+        if !pts.is_empty() {
+            series.push(Series {
+                name: d.to_string(),
+                points: pts,
+                color: COLORS[k],
+            });
+        }
+    }
+    both!(&out.join("fig4_rpe_reduction"), (800, 520), |area| {
+        line_chart(
+            &area,
+            "RPE-L reduction of PUDQ-RTR relative to SE-Sync",
+            "sigma_w",
+            "reduction in RPE-L (%)",
+            &series,
+            true,
+            false,
+        )
+    })
+}
+
+/// Reads a trace CSV as `(k, cost, grad_norm)`.
+fn read_trace(path: &Path) -> Option<Vec<(f64, f64, f64)>> {
+    let mut rdr = csv::Reader::from_path(path).ok()?;
+    let mut v = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.ok()?;
+        let k: f64 = rec.get(0)?.parse().ok()?;
+        let c: f64 = rec.get(2)?.parse().ok()?;
+        let g: f64 = rec.get(3)?.parse().ok()?;
+        v.push((k, c, g));
+    }
+    Some(v)
+}
+
+/// Convergence figure: cost (relative to the final cost) and gradient norm per iteration, per solver.
+pub fn convergence(
+    out: &Path,
+    dataset: &str,
+    trial: usize,
+    solvers: &[String],
+) -> Res<Vec<PathBuf>> {
+    let mut cost_series = Vec::new();
+    let mut grad_series = Vec::new();
+    for (k, s) in solvers.iter().enumerate() {
+        let Some(tr) = read_trace(
+            &out.join("traces")
+                .join(format!("{dataset}_{trial}_{s}.csv")),
+        ) else {
+            continue;
+        };
+        let last = tr.last().map(|t| t.1).unwrap_or(1.0);
+        let c = COLORS[k % COLORS.len()];
+        cost_series.push(Series {
+            name: s.clone(),
+            points: tr.iter().map(|t| (t.0, (t.1 / last).max(1e-12))).collect(),
+            color: c,
+        });
+        grad_series.push(Series {
+            name: s.clone(),
+            points: tr
+                .iter()
+                .filter(|t| t.2 > 0.0)
+                .map(|t| (t.0, t.2))
+                .collect(),
+            color: c,
+        });
+    }
+    let title = format!("{dataset}_{trial}");
+    both!(&out.join("convergence"), (1200, 480), |area| {
+        let (l, r) = area.split_horizontally(600);
+        line_chart(
+            &l,
+            &format!("{title}: cost / final cost"),
+            "iteration",
+            "cost ratio",
+            &cost_series,
+            false,
+            true,
+        )
+        .and_then(|_| {
+            line_chart(
+                &r,
+                &format!("{title}: gradient norm"),
+                "iteration",
+                "||grad||",
+                &grad_series,
+                false,
+                true,
+            )
+        })
+    })
+}
+
+fn draw_graph<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    graph: &PoseGraph,
+    poses: &[pudq::Pose2],
+    truth: &[pudq::Pose2],
+) -> Res<()>
+where
+    DB::ErrorType: 'static,
+{
+    let all = poses.iter().chain(truth);
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in all {
+        x0 = x0.min(p.x);
+        x1 = x1.max(p.x);
+        y0 = y0.min(p.y);
+        y1 = y1.max(p.y);
+    }
+    let pad = 0.03 * (x1 - x0).max(y1 - y0).max(1e-9);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .build_cartesian_2d(x0 - pad..x1 + pad, y0 - pad..y1 + pad)?;
+    let gray = RGBColor(170, 170, 170);
+    chart.draw_series(
+        graph
+            .edges
+            .iter()
+            .filter(|e| !graph.is_loop_closure(e))
+            .map(|e| {
+                PathElement::new(
+                    vec![(truth[e.i].x, truth[e.i].y), (truth[e.j].x, truth[e.j].y)],
+                    gray.stroke_width(3),
+                )
+            }),
+    )?;
+    let red = RGBColor(214, 39, 40).mix(0.35);
+    chart.draw_series(
+        graph
+            .edges
+            .iter()
+            .filter(|e| graph.is_loop_closure(e))
+            .map(|e| {
+                PathElement::new(
+                    vec![(poses[e.i].x, poses[e.i].y), (poses[e.j].x, poses[e.j].y)],
+                    red.stroke_width(1),
+                )
+            }),
+    )?;
+    let blue = RGBColor(31, 119, 180);
+    chart.draw_series(
+        graph
+            .edges
+            .iter()
+            .filter(|e| !graph.is_loop_closure(e))
+            .map(|e| {
+                PathElement::new(
+                    vec![(poses[e.i].x, poses[e.i].y), (poses[e.j].x, poses[e.j].y)],
+                    blue.stroke_width(1),
+                )
+            }),
+    )?;
+    Ok(())
+}
+
+/// Figure 3 analogue: the noisy input (its odometry-composed vertices) and the PUDQ-RTR estimate;
+/// odometry edges blue, loop closures red, ground truth gray. Both are rigidly aligned to the ground
+/// truth (as for ATE).
+pub fn fig3(
+    graph: &PoseGraph,
+    estimate: &PoseGraph,
+    truth: &PoseGraph,
+    name: &str,
+    out: &Path,
+) -> Res<Vec<PathBuf>> {
+    let t = truth.poses();
+    let align = |p: &[pudq::Pose2]| -> Vec<pudq::Pose2> {
+        let g = posegraph::align_rigid(p, &t);
+        p.iter().map(|q| g.compose(q)).collect()
+    };
+    let noisy = align(&graph.poses());
+    let est = align(&estimate.poses());
+    both!(&out.join("fig3_trajectory"), (1400, 700), |area| {
+        let (l, r) = area.split_horizontally(700);
+        draw_graph(
+            &l,
+            &format!("{name}: noisy input (odometry)"),
+            graph,
+            &noisy,
+            &t,
+        )
+        .and_then(|_| draw_graph(&r, &format!("{name}: PUDQ-RTR estimate"), graph, &est, &t))
+    })
+}

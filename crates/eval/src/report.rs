@@ -1,0 +1,221 @@
+//! `table1.md`: Table I laid out like the paper's, from the rows of `table1.csv` only.
+
+use crate::table1::{DATASETS, Row};
+use std::fmt::Write;
+
+/// Table I of the paper (RPE-L, RPE-E) per dataset and trial: SE-Sync (= Cartan-Sync) and
+/// Algorithm 1. For display beside our numbers when the sweep ran on the published data.
+pub const PAPER: [(&str, [[f64; 4]; 5]); 3] = [
+    (
+        "Grid1000",
+        [
+            [6.2e-3, 1.2e-2, 5.4e-3, 1.1e-2],
+            [1.5e-2, 2.9e-2, 1.3e-2, 2.6e-2],
+            [3.5e-2, 7.1e-2, 3.1e-2, 6.2e-2],
+            [7.9e-2, 1.6e-1, 7.0e-2, 1.4e-1],
+            [1.9e-1, 3.9e-1, 1.7e-1, 3.4e-1],
+        ],
+    ),
+    (
+        "M3500",
+        [
+            [5.4e-3, 1.1e-2, 4.4e-3, 8.7e-3],
+            [1.3e-2, 2.6e-2, 1.0e-2, 2.1e-2],
+            [3.1e-2, 6.2e-2, 2.5e-2, 5.0e-2],
+            [7.4e-2, 1.5e-1, 6.0e-2, 1.2e-1],
+            [1.7e-1, 3.4e-1, 1.4e-1, 2.9e-1],
+        ],
+    ),
+    (
+        "city10000",
+        [
+            [4.9e-3, 9.7e-3, 3.6e-3, 7.1e-3],
+            [1.2e-2, 2.3e-2, 8.5e-3, 1.7e-2],
+            [2.8e-2, 5.5e-2, 2.0e-2, 4.0e-2],
+            [6.6e-2, 1.3e-1, 4.8e-2, 9.5e-2],
+            [1.6e-1, 3.1e-1, 1.2e-1, 2.3e-1],
+        ],
+    ),
+];
+
+/// The paper's cell `(rpe_l, rpe_e)` for a solver, if it has one.
+pub fn paper_cell(dataset: &str, trial: usize, solver: &str) -> Option<(f64, f64)> {
+    let (_, t) = PAPER.iter().find(|(d, _)| *d == dataset)?;
+    let c = t.get(trial.checked_sub(1)?)?;
+    match solver {
+        "sesync" | "cartan-sync" => Some((c[0], c[1])),
+        "pudq-rtr" => Some((c[2], c[3])),
+        _ => None,
+    }
+}
+
+fn display_name(d: &str) -> &str {
+    if d == "city10000" { "City10k" } else { d }
+}
+
+fn sci(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.2e}")).unwrap_or_else(|| "—".into())
+}
+
+/// `100 (a - b) / b`, the percent change of `a` relative to `b`.
+pub fn percent(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b != 0.0 => Some(100.0 * (a - b) / b),
+        _ => None,
+    }
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:+.1}%")).unwrap_or_else(|| "—".into())
+}
+
+/// Renders the markdown report.
+pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
+    let find = |d: &str, k: usize, s: &str| {
+        rows.iter()
+            .rev()
+            .find(|r| r.data == data_label && r.dataset == d && r.trial == k && r.solver == s)
+    };
+    let mut trials: Vec<(String, usize, f64)> = rows
+        .iter()
+        .filter(|r| r.data == data_label)
+        .map(|r| (r.dataset.clone(), r.trial, r.sigma_w))
+        .collect();
+    trials.sort_by(|a, b| {
+        let ia = DATASETS.iter().position(|d| *d == a.0).unwrap_or(99);
+        let ib = DATASETS.iter().position(|d| *d == b.0).unwrap_or(99);
+        (ia, a.1).cmp(&(ib, b.1))
+    });
+    trials.dedup_by(|a, b| a.0 == b.0 && a.1 == b.1);
+    let baselines: Vec<&String> = solvers.iter().filter(|s| *s != "pudq-rtr").collect();
+    let mut md = String::new();
+    let _ = writeln!(md, "# Table I ({data_label} data)\n");
+    let _ = writeln!(
+        md,
+        "RPE-L (eq. 31) and RPE-E (eq. 32) per solver; PUDQ-RTR's percent change relative to SE-Sync in \
+         parentheses. Generated from `table1.csv` by `pgo table1`.\n"
+    );
+    let mut header = String::from("| Dataset | sigma_w |");
+    let mut rule = String::from("|---|---|");
+    for b in &baselines {
+        let _ = write!(header, " {b} RPE-L | {b} RPE-E |");
+        rule.push_str("---|---|");
+    }
+    header.push_str(" PUDQ-RTR RPE-L | PUDQ-RTR RPE-E |");
+    rule.push_str("---|---|");
+    let _ = writeln!(md, "{header}\n{rule}");
+    for (d, k, sw) in &trials {
+        let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+        for b in &baselines {
+            let r = find(d, *k, b);
+            let _ = write!(
+                line,
+                " {} | {} |",
+                sci(r.and_then(|r| r.rpe_l)),
+                sci(r.and_then(|r| r.rpe_e))
+            );
+        }
+        let p = find(d, *k, "pudq-rtr");
+        let s = find(d, *k, "sesync");
+        let (pl, pe) = (p.and_then(|r| r.rpe_l), p.and_then(|r| r.rpe_e));
+        let (sl, se) = (s.and_then(|r| r.rpe_l), s.and_then(|r| r.rpe_e));
+        let _ = write!(
+            line,
+            " {} ({}) | {} ({}) |",
+            sci(pl),
+            pct(percent(pl, sl)),
+            sci(pe),
+            pct(percent(pe, se))
+        );
+        let _ = writeln!(md, "{line}");
+    }
+
+    let _ = writeln!(
+        md,
+        "\n## Percent change of PUDQ-RTR's RPE-L relative to each isotropic baseline\n"
+    );
+    let mut h = String::from("| Dataset | sigma_w |");
+    let mut r2 = String::from("|---|---|");
+    for b in &baselines {
+        let _ = write!(h, " vs {b} |");
+        r2.push_str("---|");
+    }
+    let _ = writeln!(md, "{h}\n{r2}");
+    for (d, k, sw) in &trials {
+        let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+        let pl = find(d, *k, "pudq-rtr").and_then(|r| r.rpe_l);
+        for b in &baselines {
+            let _ = write!(
+                line,
+                " {} |",
+                pct(percent(pl, find(d, *k, b).and_then(|r| r.rpe_l)))
+            );
+        }
+        let _ = writeln!(md, "{line}");
+    }
+
+    let _ = writeln!(md, "\n## Runs\n");
+    let _ = writeln!(
+        md,
+        "| Dataset | sigma_w | solver | iterations | time (s) | certified | stop | status |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    for (d, k, sw) in &trials {
+        for s in solvers {
+            if let Some(r) = find(d, *k, s) {
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.1e} | {} | {} | {} | {} | {} | {} |",
+                    display_name(d),
+                    sw,
+                    s,
+                    r.iterations
+                        .map(|v| v.to_string())
+                        .unwrap_or_else(|| "—".into()),
+                    r.time_s
+                        .map(|v| format!("{v:.3}"))
+                        .unwrap_or_else(|| "—".into()),
+                    r.certified
+                        .map(|v| v.to_string())
+                        .unwrap_or_else(|| "—".into()),
+                    r.stop,
+                    r.status
+                );
+            }
+        }
+    }
+
+    if data_label == "published" {
+        let _ = writeln!(md, "\n## Against the paper's Table I (published trials)\n");
+        let _ = writeln!(
+            md,
+            "Relative difference of each of our cells from the paper's (RPE-L / RPE-E).\n"
+        );
+        let _ = writeln!(
+            md,
+            "| Dataset | sigma_w | solver | RPE-L ours | RPE-L paper | diff | RPE-E ours | RPE-E paper | diff |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        for (d, k, sw) in &trials {
+            for s in solvers {
+                let (Some(r), Some((pl, pe))) = (find(d, *k, s), paper_cell(d, *k, s)) else {
+                    continue;
+                };
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.1e} | {} | {} | {:.1e} | {} | {} | {:.1e} | {} |",
+                    display_name(d),
+                    sw,
+                    s,
+                    sci(r.rpe_l),
+                    pl,
+                    pct(percent(r.rpe_l, Some(pl))),
+                    sci(r.rpe_e),
+                    pe,
+                    pct(percent(r.rpe_e, Some(pe)))
+                );
+            }
+        }
+    }
+    md
+}

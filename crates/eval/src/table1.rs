@@ -1,0 +1,461 @@
+//! `pgo table1`: the Table I sweep (dataset x trial x solver), resumable, row by row into a tidy CSV.
+//!
+//! Each run is a child `pgo solve` process (isolation from crashes, a hard `--timeout`, and the same
+//! JSON interface users script against). Rows are appended and synced one at a time, so an
+//! interrupted sweep (Ctrl-C, kill -9) loses at most the run in flight; a re-run skips rows whose key
+//! `(data, dataset, trial, solver, settings)` is already present, unless `--force`.
+
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The datasets of Table I, in its order.
+pub const DATASETS: [&str; 3] = ["Grid1000", "M3500", "city10000"];
+/// sigma_w of the published trials `_1` .. `_5` (../shared/datasets/README.md).
+pub const PUBLISHED_SIGMA_W: [f64; 5] = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2];
+/// The solvers of the sweep, in column order.
+pub const SOLVERS: [&str; 3] = ["pudq-rtr", "sesync", "cartan-sync"];
+
+/// One row of `table1.csv`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Row {
+    /// Data source: `published` or `generated`.
+    pub data: String,
+    /// Dataset name (`Grid1000`, `M3500`, `city10000`).
+    pub dataset: String,
+    /// Trial index (1-based).
+    pub trial: usize,
+    /// Noise level of the trial.
+    pub sigma_w: f64,
+    /// Solver name.
+    pub solver: String,
+    /// RPE-L (eq. 31) against ground truth.
+    pub rpe_l: Option<f64>,
+    /// RPE-E (eq. 32).
+    pub rpe_e: Option<f64>,
+    /// ATE after rigid alignment.
+    pub ate: Option<f64>,
+    /// Outer iterations.
+    pub iterations: Option<u64>,
+    /// Inner (tCG) iterations.
+    pub inner_iterations: Option<u64>,
+    /// Solve time, seconds (excluding initialization for pudq-rtr; end to end for the staircase).
+    pub time_s: Option<f64>,
+    /// Initialization time, seconds.
+    pub init_time_s: Option<f64>,
+    /// Final cost in the solver's own objective.
+    pub cost: Option<f64>,
+    /// Certified (staircase solvers).
+    pub certified: Option<bool>,
+    /// Final rank (staircase solvers).
+    pub rank: Option<u64>,
+    /// Solver stop reason.
+    pub stop: String,
+    /// `ok`, `timeout` or `failed: <reason>`.
+    pub status: String,
+    /// Solver settings, `key=value;...`.
+    pub settings: String,
+    /// Code version (git commit, else crate version).
+    pub code_version: String,
+}
+
+impl Row {
+    fn key(&self) -> (String, String, usize, String, String) {
+        (
+            self.data.clone(),
+            self.dataset.clone(),
+            self.trial,
+            self.solver.clone(),
+            self.settings.clone(),
+        )
+    }
+}
+
+/// One sweep input: a noisy trial and its ground truth.
+#[derive(Clone, Debug)]
+pub struct Trial {
+    /// Dataset name.
+    pub dataset: String,
+    /// 1-based trial index.
+    pub trial: usize,
+    /// Noise level.
+    pub sigma_w: f64,
+    /// The noisy g2o file.
+    pub file: PathBuf,
+    /// The ground-truth g2o file.
+    pub truth: PathBuf,
+}
+
+/// Finds the trials of a folder in the published layout (`<name>_ground_truth.g2o`, `<name>_<k>.g2o`).
+/// sigma_w comes from `manifest.json` when present (generated data), else from the published table.
+pub fn discover(
+    dir: &Path,
+    datasets: &[String],
+    trials: Option<&[usize]>,
+) -> Result<Vec<Trial>, String> {
+    let manifest: Option<serde_json::Value> = std::fs::read_to_string(dir.join("manifest.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok());
+    let mut out = Vec::new();
+    for d in datasets {
+        let truth = dir.join(format!("{d}_ground_truth.g2o"));
+        if !truth.is_file() {
+            return Err(format!(
+                "{}: missing (expected the published layout)",
+                truth.display()
+            ));
+        }
+        for k in 1..=99usize {
+            let file = dir.join(format!("{d}_{k}.g2o"));
+            if !file.is_file() {
+                break;
+            }
+            if trials.is_some_and(|t| !t.contains(&k)) {
+                continue;
+            }
+            let sigma_w = manifest
+                .as_ref()
+                .and_then(|m| m["trials"][format!("{d}_{k}")]["sigma_w"].as_f64())
+                .or_else(|| PUBLISHED_SIGMA_W.get(k - 1).copied())
+                .ok_or_else(|| {
+                    format!(
+                        "{}: unknown sigma_w (no manifest.json entry)",
+                        file.display()
+                    )
+                })?;
+            out.push(Trial {
+                dataset: d.clone(),
+                trial: k,
+                sigma_w,
+                file,
+                truth: truth.clone(),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The settings string of a solver (part of the resume key).
+pub fn settings_of(solver: &str) -> String {
+    match solver {
+        "pudq-rtr" => "init=chordal;information=se2;preconditioner=cholesky;grad_tol=0.01".into(),
+        "sesync" | "cartan-sync" => {
+            "init=chordal;r0=5;rmax=10;grad_tol=0.01;rel_decrease=1e-6;eta=1e-3".into()
+        }
+        "lm-se2" => "init=chordal;information=se2".into(),
+        other => format!("solver={other}"),
+    }
+}
+
+/// The git commit of the working tree, else the crate version.
+pub fn code_version() -> String {
+    Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| env!("CARGO_PKG_VERSION").to_string())
+}
+
+/// Reads the rows of a CSV; malformed records (a row cut by a kill) are dropped and the file rewritten
+/// without them.
+pub fn load_rows(path: &Path) -> Result<Vec<Row>, String> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_path(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut rows = Vec::new();
+    let mut bad = 0;
+    for rec in rdr.deserialize::<Row>() {
+        match rec {
+            Ok(r) => rows.push(r),
+            Err(_) => bad += 1,
+        }
+    }
+    if bad > 0 {
+        eprintln!(
+            "warning: {}: dropped {bad} incomplete row(s) left by an interrupted run",
+            path.display()
+        );
+        write_rows(path, &rows)?;
+    }
+    Ok(rows)
+}
+
+/// Writes all rows (with header) atomically.
+pub fn write_rows(path: &Path, rows: &[Row]) -> Result<(), String> {
+    let tmp = path.with_extension("csv.tmp");
+    {
+        let mut w = csv::Writer::from_path(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        for r in rows {
+            w.serialize(r).map_err(|e| e.to_string())?;
+        }
+        w.flush().map_err(|e| e.to_string())?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Appends one row with a single write and an fsync (writing the header if the file is new).
+fn append_row(path: &Path, row: &Row) -> Result<(), String> {
+    let new = !path.exists()
+        || std::fs::metadata(path)
+            .map(|m| m.len() == 0)
+            .unwrap_or(true);
+    let mut buf = Vec::new();
+    {
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(new)
+            .from_writer(&mut buf);
+        w.serialize(row).map_err(|e| e.to_string())?;
+        w.flush().map_err(|e| e.to_string())?;
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    f.write_all(&buf)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    f.sync_data()
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn finite(v: &serde_json::Value) -> Option<f64> {
+    v.as_f64().filter(|x| x.is_finite())
+}
+
+/// Runs one solve as a child process with a hard timeout; returns the row.
+fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, version: &str) -> Row {
+    let trace = out
+        .join("traces")
+        .join(format!("{}_{}_{}.csv", t.dataset, t.trial, solver));
+    let estimate = out
+        .join("estimates")
+        .join(format!("{}_{}_{}.g2o", t.dataset, t.trial, solver));
+    let mut row = Row {
+        data: data.to_string(),
+        dataset: t.dataset.clone(),
+        trial: t.trial,
+        sigma_w: t.sigma_w,
+        solver: solver.to_string(),
+        rpe_l: None,
+        rpe_e: None,
+        ate: None,
+        iterations: None,
+        inner_iterations: None,
+        time_s: None,
+        init_time_s: None,
+        cost: None,
+        certified: None,
+        rank: None,
+        stop: String::new(),
+        status: String::new(),
+        settings: settings_of(solver),
+        code_version: version.to_string(),
+    };
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => {
+            row.status = format!("failed: {e}");
+            return row;
+        }
+    };
+    let child = Command::new(exe)
+        .args(["solve", "--solver", solver])
+        .arg("--input")
+        .arg(&t.file)
+        .arg("--truth")
+        .arg(&t.truth)
+        .arg("--output")
+        .arg(&estimate)
+        .arg("--trace")
+        .arg(&trace)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn();
+    let mut child = match child {
+        Ok(c) => c,
+        Err(e) => {
+            row.status = format!("failed: {e}");
+            return row;
+        }
+    };
+    let start = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if start.elapsed().as_secs_f64() > timeout => {
+                let _ = child.kill();
+                let _ = child.wait();
+                row.status = "timeout".into();
+                row.stop = format!("timeout after {timeout} s");
+                return row;
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+            Err(e) => {
+                row.status = format!("failed: {e}");
+                return row;
+            }
+        }
+    }
+    let output = match child.wait_with_output() {
+        Ok(o) => o,
+        Err(e) => {
+            row.status = format!("failed: {e}");
+            return row;
+        }
+    };
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let summary: Option<serde_json::Value> = stdout
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str(l).ok());
+    match (output.status.success(), summary) {
+        (true, Some(j)) => {
+            row.rpe_l = finite(&j["rpe_l"]);
+            row.rpe_e = finite(&j["rpe_e"]);
+            row.ate = finite(&j["ate"]);
+            row.iterations = j["iterations"].as_u64();
+            row.inner_iterations = j["inner_iterations"].as_u64();
+            row.time_s = finite(&j["time_s"]);
+            row.init_time_s =
+                finite(&j["init_time_s"]).or_else(|| finite(&j["time_split"]["init"]));
+            row.cost = finite(&j["cost"]);
+            row.certified = j["certified"].as_bool();
+            row.rank = j["rank"].as_u64();
+            row.stop = j["stop"].as_str().unwrap_or("").to_string();
+            row.status = if row.rpe_l.is_some() {
+                "ok".into()
+            } else {
+                "failed: no metrics".into()
+            };
+        }
+        _ => {
+            let err = String::from_utf8_lossy(&output.stderr);
+            let last = err
+                .lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("no output");
+            row.status = format!("failed: {}", last.trim());
+        }
+    }
+    row
+}
+
+/// Options of a sweep.
+pub struct Sweep {
+    /// Where the inputs are.
+    pub data_dir: PathBuf,
+    /// `published` or `generated`.
+    pub data_label: String,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Datasets to run.
+    pub datasets: Vec<String>,
+    /// Solvers to run.
+    pub solvers: Vec<String>,
+    /// Trials to run (all when `None`).
+    pub trials: Option<Vec<usize>>,
+    /// Recompute rows already present.
+    pub force: bool,
+    /// Per-run timeout, seconds.
+    pub timeout: f64,
+}
+
+/// What a sweep did.
+pub struct SweepSummary {
+    /// Rows computed now.
+    pub run: usize,
+    /// Rows already present and skipped.
+    pub skipped: usize,
+    /// Rows whose status is not `ok` among those computed now.
+    pub failures: usize,
+    /// All rows of the CSV after the sweep.
+    pub rows: Vec<Row>,
+    /// Path of the CSV.
+    pub csv: PathBuf,
+}
+
+/// Runs the sweep.
+pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
+    for sub in ["traces", "estimates"] {
+        std::fs::create_dir_all(s.out.join(sub))
+            .map_err(|e| format!("{}: {e}", s.out.display()))?;
+    }
+    let csv_path = s.out.join("table1.csv");
+    let mut rows = load_rows(&csv_path)?;
+    let trials = discover(&s.data_dir, &s.datasets, s.trials.as_deref())?;
+    if trials.is_empty() {
+        return Err(format!("{}: no trials found", s.data_dir.display()));
+    }
+    let version = code_version();
+    let jobs: Vec<(&Trial, &String)> = trials
+        .iter()
+        .flat_map(|t| s.solvers.iter().map(move |sv| (t, sv)))
+        .collect();
+    if s.force {
+        let redo: HashSet<_> = jobs
+            .iter()
+            .map(|(t, sv)| {
+                (
+                    s.data_label.clone(),
+                    t.dataset.clone(),
+                    t.trial,
+                    (*sv).clone(),
+                    settings_of(sv),
+                )
+            })
+            .collect();
+        rows.retain(|r| !redo.contains(&r.key()));
+        write_rows(&csv_path, &rows)?;
+    }
+    let done: HashSet<_> = rows.iter().map(Row::key).collect();
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let (mut run, mut skipped, mut failures) = (0, 0, 0);
+    for (t, sv) in jobs {
+        let key = (
+            s.data_label.clone(),
+            t.dataset.clone(),
+            t.trial,
+            sv.clone(),
+            settings_of(sv),
+        );
+        if done.contains(&key) {
+            skipped += 1;
+            bar.inc(1);
+            continue;
+        }
+        bar.set_message(format!("{}_{} {}", t.dataset, t.trial, sv));
+        let row = run_one(t, sv, &s.data_label, &s.out, s.timeout, &version);
+        if row.status != "ok" {
+            failures += 1;
+            bar.println(format!("{}_{} {}: {}", t.dataset, t.trial, sv, row.status));
+        }
+        append_row(&csv_path, &row)?;
+        rows.push(row);
+        run += 1;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(SweepSummary {
+        run,
+        skipped,
+        failures,
+        rows,
+        csv: csv_path,
+    })
+}
