@@ -38,6 +38,46 @@ enum Command {
     Solve(SolveArgs),
     /// Reproduce Table I: every dataset x trial x solver, with CSV, markdown table and figures.
     Table1(Table1Args),
+    /// Generate a dataset: ground truth and noisy trials with Wishart covariances.
+    Generate(GenerateArgs),
+}
+
+#[derive(Args)]
+struct GenerateArgs {
+    /// Ground truth: a preset (grid1000, manhattan, city) or a g2o file whose vertices are the truth.
+    #[arg(long)]
+    graph: String,
+    /// Number of poses for the manhattan and city presets (defaults: 3500 and 10000).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Comma-separated noise levels sigma_w.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2])]
+    sigma_w: Vec<f64>,
+    /// Trials per noise level.
+    #[arg(long, default_value_t = 1)]
+    trials: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Noise model: euclidean (matches the published files) or lie (eq. 8).
+    #[arg(long, default_value = "euclidean", value_parser = parse_noise)]
+    noise: datagen::NoiseModel,
+    /// Wishart scale: per-dof (matches the published files) or raw (the paper's text).
+    #[arg(long, default_value = "per-dof", value_parser = parse_scale)]
+    wishart: datagen::WishartScale,
+    /// Dataset name in the file names (default: Grid1000, M3500, city10000, or the file's stem).
+    #[arg(long)]
+    name: Option<String>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_noise(s: &str) -> Result<datagen::NoiseModel, String> {
+    s.parse()
+}
+fn parse_scale(s: &str) -> Result<datagen::WishartScale, String> {
+    s.parse()
 }
 
 #[derive(Args)]
@@ -185,6 +225,7 @@ fn main() -> ExitCode {
         Command::Init(a) => init(a),
         Command::Solve(a) => solve(a),
         Command::Table1(a) => table1_cmd(a),
+        Command::Generate(a) => generate_cmd(a),
     };
     match result {
         Ok(summary) => {
@@ -653,7 +694,112 @@ fn table1_cmd(a: Table1Args) -> CmdResult {
     }))
 }
 
-/// The project's generated datasets (made on first use by the generator).
+/// The project's generated datasets, `datasets/generated`, made on first use (deterministic: seed 1,
+/// the five published noise levels, one trial each).
 fn default_data_dir() -> Result<PathBuf, Box<dyn std::error::Error>> {
-    Err("no --data-dir given and the dataset generator is not available yet; run with --data-dir ../shared/datasets/planar_pgo".into())
+    let dir = PathBuf::from("datasets/generated");
+    let manifest = dir.join("manifest.json");
+    let complete = std::fs::read_to_string(&manifest)
+        .ok()
+        .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+        .is_some_and(|m| {
+            table1::DATASETS
+                .iter()
+                .all(|d| m["datasets"][d].is_object())
+        });
+    if !complete {
+        println!(
+            "generating the default datasets into {} (first use) ...",
+            dir.display()
+        );
+        for (name, gw) in [
+            ("Grid1000", datagen::truth::GridWorld::grid1000()),
+            ("M3500", datagen::truth::GridWorld::manhattan(3500)),
+            ("city10000", datagen::truth::GridWorld::city(10000)),
+        ] {
+            datagen::generate(&default_spec(name, gw, &dir))?;
+        }
+    }
+    Ok(dir)
+}
+
+fn default_spec(name: &str, gw: datagen::truth::GridWorld, out: &Path) -> datagen::GenerateSpec {
+    datagen::GenerateSpec {
+        source: datagen::GraphSource::Preset(gw),
+        name: name.to_string(),
+        sigma_w: table1::PUBLISHED_SIGMA_W.to_vec(),
+        trials: 1,
+        seed: 1,
+        scale: datagen::WishartScale::PerDof,
+        model: datagen::NoiseModel::Euclidean,
+        out: out.to_path_buf(),
+    }
+}
+
+fn generate_cmd(a: GenerateArgs) -> CmdResult {
+    let t = Instant::now();
+    let (source, default_name) = match a.graph.as_str() {
+        "grid1000" => {
+            let mut g = datagen::truth::GridWorld::grid1000();
+            g.n = a.n.unwrap_or(1000);
+            (
+                datagen::GraphSource::Preset(g),
+                if a.n.is_none() {
+                    "Grid1000".to_string()
+                } else {
+                    format!("Grid{}", a.n.unwrap_or(1000))
+                },
+            )
+        }
+        "manhattan" => {
+            let n = a.n.unwrap_or(3500);
+            (
+                datagen::GraphSource::Preset(datagen::truth::GridWorld::manhattan(n)),
+                format!("M{n}"),
+            )
+        }
+        "city" => {
+            let n = a.n.unwrap_or(10000);
+            (
+                datagen::GraphSource::Preset(datagen::truth::GridWorld::city(n)),
+                format!("city{n}"),
+            )
+        }
+        file => {
+            let p = PathBuf::from(file);
+            if !p.is_file() {
+                return Err(format!(
+                    "--graph {file}: not a preset (grid1000, manhattan, city) nor a file"
+                )
+                .into());
+            }
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().replace("_ground_truth", ""))
+                .unwrap_or_default();
+            (datagen::GraphSource::File(p), stem)
+        }
+    };
+    let spec = datagen::GenerateSpec {
+        source,
+        name: a.name.clone().unwrap_or(default_name),
+        sigma_w: a.sigma_w.clone(),
+        trials: a.trials,
+        seed: a.seed,
+        scale: a.wishart,
+        model: a.noise,
+        out: a.out.clone(),
+    };
+    let written = datagen::generate(&spec)?;
+    for w in &written {
+        println!("wrote {}", w.display());
+    }
+    Ok(json!({
+        "name": spec.name,
+        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "trials": written.len().saturating_sub(2),
+        "seed": a.seed,
+        "generator_version": datagen::GENERATOR_VERSION,
+        "time_s": t.elapsed().as_secs_f64(),
+    }))
 }

@@ -160,7 +160,10 @@ fn bad_input_fails_with_file_and_line_on_stderr() {
 }
 
 fn data_dir() -> String {
-    posegraph::published_data_dir().unwrap().display().to_string()
+    posegraph::published_data_dir()
+        .unwrap()
+        .display()
+        .to_string()
 }
 
 fn csv_rows(path: &std::path::Path) -> Vec<csv::StringRecord> {
@@ -173,13 +176,25 @@ fn table1_quick_writes_csv_markdown_and_figures() {
     let out = tmp("t1quick");
     let _ = std::fs::remove_dir_all(&out);
     let o = out.display().to_string();
-    let j = summary(&pgo(&["table1", "--quick", "--data-dir", &data_dir(), "--out", &o, "--solvers", "pudq-rtr,sesync"]));
+    let j = summary(&pgo(&[
+        "table1",
+        "--quick",
+        "--data-dir",
+        &data_dir(),
+        "--out",
+        &o,
+        "--solvers",
+        "pudq-rtr,sesync",
+    ]));
     assert_eq!(j["rows_run"], 10);
     assert_eq!(j["failures"], 0);
     let rows = csv_rows(&out.join("table1.csv"));
     assert_eq!(rows.len(), 10);
     let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
-    assert!(md.contains("| Grid1000 | 1.0e-5 |") && md.contains("Against the paper"), "{md}");
+    assert!(
+        md.contains("| Grid1000 | 1.0e-5 |") && md.contains("Against the paper"),
+        "{md}"
+    );
     for f in ["fig4_rpe_reduction", "fig3_trajectory", "convergence"] {
         let png = std::fs::read(out.join(format!("{f}.png"))).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f}.png");
@@ -187,8 +202,20 @@ fn table1_quick_writes_csv_markdown_and_figures() {
         assert!(svg.contains("<svg"), "{f}.svg");
     }
     // A second run skips everything.
-    let j = summary(&pgo(&["table1", "--quick", "--data-dir", &data_dir(), "--out", &o, "--solvers", "pudq-rtr,sesync"]));
-    assert_eq!((j["rows_run"].as_u64(), j["rows_skipped"].as_u64()), (Some(0), Some(10)));
+    let j = summary(&pgo(&[
+        "table1",
+        "--quick",
+        "--data-dir",
+        &data_dir(),
+        "--out",
+        &o,
+        "--solvers",
+        "pudq-rtr,sesync",
+    ]));
+    assert_eq!(
+        (j["rows_run"].as_u64(), j["rows_skipped"].as_u64()),
+        (Some(0), Some(10))
+    );
 }
 
 #[test]
@@ -196,7 +223,17 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
     let out = tmp("t1kill");
     let _ = std::fs::remove_dir_all(&out);
     let o = out.display().to_string();
-    let args = ["table1", "--data-dir", &data_dir(), "--out", &o, "--datasets", "M3500", "--solvers", "pudq-rtr,sesync,cartan-sync"];
+    let args = [
+        "table1",
+        "--data-dir",
+        &data_dir(),
+        "--out",
+        &o,
+        "--datasets",
+        "M3500",
+        "--solvers",
+        "pudq-rtr,sesync,cartan-sync",
+    ];
     let csv_path = out.join("table1.csv");
     let mut child = Command::new(env!("CARGO_BIN_EXE_pgo"))
         .args(args)
@@ -206,7 +243,9 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
         .unwrap();
     let start = std::time::Instant::now();
     loop {
-        let n = std::fs::read_to_string(&csv_path).map(|s| s.lines().count()).unwrap_or(0);
+        let n = std::fs::read_to_string(&csv_path)
+            .map(|s| s.lines().count())
+            .unwrap_or(0);
         if n >= 3 || start.elapsed().as_secs() > 120 {
             break;
         }
@@ -215,7 +254,11 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = csv_rows(&csv_path);
-    assert!(!before.is_empty() && before.len() < 15, "killed midway: {} rows", before.len());
+    assert!(
+        !before.is_empty() && before.len() < 15,
+        "killed midway: {} rows",
+        before.len()
+    );
     // Simulate a row cut by the kill: a partial line at the end must be dropped, not kept.
     let mut text = std::fs::read_to_string(&csv_path).unwrap();
     text.push_str("published,M3500,9,1e-2,pudq-rtr,0.1");
@@ -224,12 +267,18 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
     let after = csv_rows(&csv_path);
     assert_eq!(after.len(), 15, "all rows, none duplicated");
     assert_eq!(j["rows_skipped"].as_u64().unwrap() as usize, before.len());
-    let mut keys: Vec<String> = after.iter().map(|r| format!("{}|{}|{}", &r[1], &r[2], &r[4])).collect();
+    let mut keys: Vec<String> = after
+        .iter()
+        .map(|r| format!("{}|{}|{}", &r[1], &r[2], &r[4]))
+        .collect();
     keys.sort();
     keys.dedup();
     assert_eq!(keys.len(), 15);
     // Finished rows were not recomputed: identical records (timings included).
     for b in &before {
-        assert!(after.iter().any(|a| a == b), "row {b:?} was recomputed or lost");
+        assert!(
+            after.iter().any(|a| a == b),
+            "row {b:?} was recomputed or lost"
+        );
     }
 }
