@@ -157,7 +157,7 @@ struct InitArgs {
 #[derive(Args)]
 struct SolveArgs {
     /// Solver.
-    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr", "sesync", "cartan-sync", "sdp-exact"])]
+    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr", "sesync", "cartan-sync", "sdp-exact", "lm-se2"])]
     solver: String,
     /// Input pose graph (g2o / TORO).
     #[arg(long)]
@@ -171,9 +171,13 @@ struct SolveArgs {
     /// Seed of the random initialization.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// How the stored information matrices are read.
-    #[arg(long, default_value = "se2", value_parser = parse_information)]
-    information: InformationModel,
+    /// How the stored information matrices are read: se2 or euclidean (pudq-rtr, lm-se2), isotropic
+    /// (lm-se2: SE-Sync's weights).
+    #[arg(long, default_value = "se2")]
+    information: String,
+    /// lm-se2 only: lm (Levenberg-Marquardt) or gn (Gauss-Newton).
+    #[arg(long, default_value = "lm")]
+    lm_method: String,
     /// tCG preconditioner (`none` is the paper's unpreconditioned method).
     #[arg(long, default_value = "cholesky", value_parser = parse_preconditioner)]
     preconditioner: Preconditioner,
@@ -200,9 +204,6 @@ struct SolveArgs {
 }
 
 fn parse_init(s: &str) -> Result<InitMethod, String> {
-    s.parse()
-}
-fn parse_information(s: &str) -> Result<InformationModel, String> {
     s.parse()
 }
 fn parse_preconditioner(s: &str) -> Result<Preconditioner, String> {
@@ -510,11 +511,71 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
     Ok(summary)
 }
 
+fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    let t = Instant::now();
+    let init = posegraph::initialize(g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let method = match a.lm_method.as_str() {
+        "lm" => lm::Method::LevenbergMarquardt,
+        "gn" => lm::Method::GaussNewton,
+        other => return Err(format!("unknown --lm-method '{other}' (expected lm or gn)").into()),
+    };
+    let s = lm::LmSettings {
+        method,
+        weights: a.information.parse()?,
+        grad_tol: a.grad_tol,
+        max_iterations: a.max_iterations.min(100_000),
+        ..Default::default()
+    };
+    let mut printer = print_iteration;
+    let mut silent = rtr::Silent;
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let r = lm::solve(g, &init, &s, observer)?;
+    let p = &r.profile;
+    println!(
+        "{}: {} init {:.4} s; lm-se2 ({} information, {}): {} iterations, {} factorizations, cost {:.10e}, |grad| {:.3e}, {:.4} s (symbolic {:.4}, linearize {:.4}, factor {:.4}, solve {:.4}, evaluate {:.4}), stop: {}",
+        a.input.display(),
+        a.init.name(),
+        init_s,
+        a.information,
+        a.lm_method,
+        r.report.iterations,
+        r.factorizations,
+        r.report.cost,
+        r.report.grad_norm,
+        p.total,
+        p.symbolic,
+        p.linearize,
+        p.factor,
+        p.solve,
+        p.evaluate,
+        r.report.stop.name()
+    );
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&r.poses), out)?;
+    }
+    if let Some(trace) = &a.trace {
+        write_trace(trace, &r.report.history).map_err(|e| format!("{}: {e}", trace.display()))?;
+    }
+    let mut summary = json!({
+        "solver": "lm-se2", "iterations": r.report.iterations, "inner_iterations": r.factorizations,
+        "cost": r.report.cost, "grad_norm": r.report.grad_norm, "time_s": p.total, "stop": r.report.stop.name(),
+        "init": a.init.name(), "init_time_s": init_s, "information": a.information, "method": a.lm_method,
+        "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
+    });
+    add_truth_metrics(a, g, &r.poses, &mut summary)?;
+    Ok(summary)
+}
+
 fn solve(a: SolveArgs) -> CmdResult {
     let g = read(&a.input, &a.read, true)?;
+    if a.solver == "lm-se2" {
+        return solve_lm(&a, &g);
+    }
     if a.solver != "pudq-rtr" {
         return solve_sync(&a, &g);
     }
+    let information: InformationModel = a.information.parse()?;
     let t = Instant::now();
     let init = posegraph::initialize(&g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();
@@ -525,7 +586,7 @@ fn solve(a: SolveArgs) -> CmdResult {
             time_limit: a.time_limit,
             ..Default::default()
         },
-        information: a.information,
+        information,
         preconditioner: a.preconditioner,
     };
     let mut printer = print_iteration;
@@ -544,7 +605,7 @@ fn solve(a: SolveArgs) -> CmdResult {
         a.input.display(),
         a.init.name(),
         init_s,
-        a.information.name(),
+        information.name(),
         a.preconditioner.name(),
         r.iterations,
         r.inner_iterations,
@@ -570,7 +631,7 @@ fn solve(a: SolveArgs) -> CmdResult {
         "stop": r.stop.name(),
         "init": a.init.name(),
         "init_time_s": init_s,
-        "information": a.information.name(),
+        "information": information.name(),
         "preconditioner": a.preconditioner.name(),
     });
     if let Some(tp) = &a.truth {
@@ -613,8 +674,11 @@ fn table1_cmd(a: Table1Args) -> CmdResult {
         .clone()
         .unwrap_or_else(|| table1::SOLVERS.iter().map(|s| s.to_string()).collect());
     for s in &solvers {
-        if !["pudq-rtr", "sesync", "cartan-sync", "sdp-exact"].contains(&s.as_str()) {
-            return Err(format!("unknown solver '{s}'").into());
+        let (base, init) = table1::split_solver(s);
+        if !["pudq-rtr", "sesync", "cartan-sync", "sdp-exact", "lm-se2"].contains(&base)
+            || !["chordal", "odometry", "random", "file"].contains(&init)
+        {
+            return Err(format!("unknown solver '{s}' (expected NAME or NAME:INIT)").into());
         }
     }
     println!(

@@ -16,8 +16,21 @@ use std::time::{Duration, Instant};
 pub const DATASETS: [&str; 3] = ["Grid1000", "M3500", "city10000"];
 /// sigma_w of the published trials `_1` .. `_5` (../shared/datasets/README.md).
 pub const PUBLISHED_SIGMA_W: [f64; 5] = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2];
-/// The solvers of the sweep, in column order.
-pub const SOLVERS: [&str; 3] = ["pudq-rtr", "sesync", "cartan-sync"];
+/// The solvers of the sweep, in column order. `name:init` runs `name` from another initialization
+/// (chordal otherwise): the odometry runs show where each local solver stalls in a worse minimum.
+pub const SOLVERS: [&str; 6] = [
+    "pudq-rtr",
+    "sesync",
+    "cartan-sync",
+    "lm-se2",
+    "pudq-rtr:odometry",
+    "lm-se2:odometry",
+];
+
+/// Splits `name[:init]`.
+pub fn split_solver(s: &str) -> (&str, &str) {
+    s.split_once(':').unwrap_or((s, "chordal"))
+}
 
 /// One row of `table1.csv`.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -235,12 +248,14 @@ fn finite(v: &serde_json::Value) -> Option<f64> {
 
 /// Runs one solve as a child process with a hard timeout; returns the row.
 fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, version: &str) -> Row {
+    let tag = solver.replace(':', "-");
     let trace = out
         .join("traces")
-        .join(format!("{}_{}_{}.csv", t.dataset, t.trial, solver));
+        .join(format!("{}_{}_{}.csv", t.dataset, t.trial, tag));
     let estimate = out
         .join("estimates")
-        .join(format!("{}_{}_{}.g2o", t.dataset, t.trial, solver));
+        .join(format!("{}_{}_{}.g2o", t.dataset, t.trial, tag));
+    let (base, init) = split_solver(solver);
     let mut row = Row {
         data: data.to_string(),
         dataset: t.dataset.clone(),
@@ -270,7 +285,7 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         }
     };
     let child = Command::new(exe)
-        .args(["solve", "--solver", solver])
+        .args(["solve", "--solver", base, "--init", init])
         .arg("--input")
         .arg(&t.file)
         .arg("--truth")

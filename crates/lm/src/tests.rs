@@ -1,0 +1,204 @@
+use super::*;
+use posegraph::{Edge, Vertex};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+
+fn random_graph(n: usize, extra: usize, seed: u64) -> (PoseGraph, Vec<Pose2>) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let truth: Vec<Pose2> = (0..n)
+        .map(|_| {
+            Pose2::new(
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-3.1..3.1),
+            )
+        })
+        .collect();
+    let mut pairs: Vec<(usize, usize)> = (0..n - 1).map(|k| (k, k + 1)).collect();
+    while pairs.len() < n - 1 + extra {
+        let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
+        if a != b {
+            pairs.push((a, b));
+        }
+    }
+    let edges = pairs
+        .into_iter()
+        .map(|(i, j)| {
+            let eps = Pose2::new(
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+            );
+            let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            Edge {
+                i,
+                j,
+                measurement: truth[i].between(&truth[j]).compose(&eps),
+                information: a * a.transpose() + Matrix3::identity(),
+            }
+        })
+        .collect();
+    let g = PoseGraph {
+        vertices: truth
+            .iter()
+            .enumerate()
+            .map(|(k, p)| Vertex {
+                id: k as i64,
+                pose: *p,
+            })
+            .collect(),
+        edges,
+        ..Default::default()
+    };
+    let init = truth
+        .iter()
+        .map(|p| {
+            p.compose(&Pose2::new(
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+            ))
+        })
+        .collect();
+    (g, init)
+}
+
+#[test]
+fn jacobians_match_central_differences() {
+    let mut rng = StdRng::seed_from_u64(1);
+    for k in 0..200 {
+        let xi = Pose2::new(
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-3.1..3.1),
+        );
+        let xj = Pose2::new(
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-3.1..3.1),
+        );
+        // Measurements near the relative pose (residual rotation away from pi), some exactly equal.
+        let noise = if k % 10 == 0 {
+            Pose2::identity()
+        } else {
+            Pose2::new(0.1, -0.2, rng.random_range(-1.0..1.0))
+        };
+        let z = xi.between(&xj).compose(&noise);
+        let (_, ja, jb) = edge_jacobians(&z, &xi, &xj);
+        let h = 1e-6;
+        for c in 0..3 {
+            let mut d = Vector3::zeros();
+            d[c] = h;
+            let r = |a: &Pose2, b: &Pose2| z.inverse().compose(&a.between(b)).log();
+            let fa = (r(&xi.compose(&Pose2::exp(&d)), &xj) - r(&xi.compose(&Pose2::exp(&-d)), &xj))
+                / (2.0 * h);
+            let fb = (r(&xi, &xj.compose(&Pose2::exp(&d))) - r(&xi, &xj.compose(&Pose2::exp(&-d))))
+                / (2.0 * h);
+            assert!(
+                (ja.column(c) - fa).norm() < 1e-6 * (1.0 + fa.norm()),
+                "A col {c}: {} vs {fa}",
+                ja.column(c)
+            );
+            assert!(
+                (jb.column(c) - fb).norm() < 1e-6 * (1.0 + fb.norm()),
+                "B col {c}: {} vs {fb}",
+                jb.column(c)
+            );
+        }
+    }
+}
+
+#[test]
+fn se2_objective_equals_pudq_rtr_objective() {
+    // Not "proportional": identical, because e_pudq = 1/2 B e_se2 and Omega_p = 4 B Omega B^T.
+    use rtr::Problem as _;
+    let (g, init) = random_graph(30, 20, 2);
+    let mut p = pudq_pgo::PudqPgo::new(
+        &g,
+        pudq_pgo::InformationModel::Se2,
+        pudq_pgo::Preconditioner::None,
+    )
+    .unwrap();
+    let x: Vec<pudq::Pudq> = init.iter().map(pudq::Pudq::from_pose).collect();
+    let f_pudq = p.cost(&x);
+    let r = solve(
+        &g,
+        &init,
+        &LmSettings {
+            max_iterations: 0,
+            ..Default::default()
+        },
+        &mut rtr::Silent,
+    )
+    .unwrap();
+    assert!(
+        (r.report.cost - f_pudq).abs() <= 1e-11 * f_pudq,
+        "{} vs {f_pudq}",
+        r.report.cost
+    );
+}
+
+#[test]
+fn lm_and_gauss_newton_reach_the_pudq_rtr_minimum() {
+    let (g, init) = random_graph(40, 30, 3);
+    // 1e-7: near the optimum f changes by ~||g||^2 / ||H||, which f64 resolves down to about here.
+    let tight = pudq_pgo::PgoSettings {
+        rtr: rtr::Settings {
+            grad_tol: 1e-7,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let reference = pudq_pgo::solve(&g, &init, &tight, &mut rtr::Silent).unwrap();
+    for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
+        let s = LmSettings {
+            method,
+            grad_tol: 1e-7,
+            rel_decrease_tol: 0.0,
+            ..Default::default()
+        };
+        let r = solve(&g, &init, &s, &mut rtr::Silent).unwrap();
+        assert_eq!(
+            r.report.stop,
+            rtr::StopReason::GradientTolerance,
+            "{method:?}"
+        );
+        assert!((r.report.cost - reference.report.cost).abs() <= 1e-9 * reference.report.cost);
+        let pairs: Vec<(usize, usize)> = g.edges.iter().map(|e| (e.i, e.j)).collect();
+        assert!(posegraph::rpe_l(&pairs, &r.poses, &reference.poses) < 1e-7);
+        // Monotone cost over accepted LM iterates.
+        if method == Method::LevenbergMarquardt {
+            assert!(r.report.history.windows(2).all(|w| w[1].cost <= w[0].cost));
+        }
+    }
+}
+
+#[test]
+fn weights_variants_and_bad_input() {
+    let (g, init) = random_graph(10, 5, 4);
+    for w in [Weights::Se2, Weights::Euclidean, Weights::Isotropic] {
+        let r = solve(
+            &g,
+            &init,
+            &LmSettings {
+                weights: w,
+                ..Default::default()
+            },
+            &mut rtr::Silent,
+        )
+        .unwrap();
+        assert!(
+            r.poses.iter().all(|p| p.is_finite()) && r.report.cost.is_finite(),
+            "{w:?}"
+        );
+    }
+    let iso = edge_weight(
+        &g.edges[0].information,
+        &g.edges[0].measurement,
+        Weights::Isotropic,
+    )
+    .unwrap();
+    assert_eq!(iso[(0, 1)], 0.0);
+    assert_eq!(iso[(2, 2)], 2.0 * g.edges[0].information[(2, 2)]);
+    assert!(solve(&g, &init[..3], &LmSettings::default(), &mut rtr::Silent).is_err());
+}
