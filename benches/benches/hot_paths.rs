@@ -16,12 +16,15 @@ fn hot_paths(c: &mut Criterion) {
     let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::None).unwrap();
     let n = p.tangent_len();
     let mut grad = vec![0.0; n];
-    group.bench_function("linearize (residuals + Jacobians + gradient, all edges)", |b| {
-        b.iter(|| p.linearize(black_box(&x), &mut grad))
-    });
+    group.bench_function(
+        "linearize (residuals + Jacobians + gradient, all edges)",
+        |b| b.iter(|| p.linearize(black_box(&x), &mut grad)),
+    );
     let v: Vec<f64> = (0..n).map(|k| ((k as f64) * 0.37).sin()).collect();
     let mut out = vec![0.0; n];
-    group.bench_function("gauss-newton hessian-vector product", |b| b.iter(|| p.hess_vec(black_box(&v), &mut out)));
+    group.bench_function("gauss-newton hessian-vector product", |b| {
+        b.iter(|| p.hess_vec(black_box(&v), &mut out))
+    });
     let mut pc = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Cholesky).unwrap();
     pc.linearize(&x, &mut grad);
     let mut z = vec![0.0; n];
@@ -31,10 +34,13 @@ fn hot_paths(c: &mut Criterion) {
             pc.precondition(&out, &mut z);
         })
     });
-    group.bench_function("cholesky refactorization (linearize with preconditioner)", |b| {
-        b.iter(|| pc.linearize(black_box(&x), &mut grad))
+    group.bench_function(
+        "cholesky refactorization (linearize with preconditioner)",
+        |b| b.iter(|| pc.linearize(black_box(&x), &mut grad)),
+    );
+    group.bench_function("chordal initialization", |b| {
+        b.iter(|| posegraph::chordal_initialization(black_box(&g)).unwrap())
     });
-    group.bench_function("chordal initialization", |b| b.iter(|| posegraph::chordal_initialization(black_box(&g)).unwrap()));
     group.finish();
 }
 

@@ -11,15 +11,27 @@ fn solvers(c: &mut Criterion) {
         let g = load(name);
         let init = posegraph::chordal_initialization(&g).unwrap();
         group.bench_function(format!("pudq-rtr/{name}"), |b| {
-            b.iter(|| pudq_pgo::solve(&g, black_box(&init), &Default::default(), &mut rtr::Silent).unwrap())
+            b.iter(|| {
+                pudq_pgo::solve(&g, black_box(&init), &Default::default(), &mut rtr::Silent)
+                    .unwrap()
+            })
         });
         group.bench_function(format!("lm-se2/{name}"), |b| {
-            b.iter(|| lm::solve(&g, black_box(&init), &Default::default(), &mut rtr::Silent).unwrap())
+            b.iter(|| {
+                lm::solve(&g, black_box(&init), &Default::default(), &mut rtr::Silent).unwrap()
+            })
         });
         if name != "city10000_1" {
             // SE-Sync's time includes its own chordal initialization, as SE-Sync reports it.
             group.bench_function(format!("sesync/{name}"), |b| {
-                b.iter(|| sesync::solve(black_box(&g), sesync::Formulation::Simplified, &Default::default()).unwrap())
+                b.iter(|| {
+                    sesync::solve(
+                        black_box(&g),
+                        sesync::Formulation::Simplified,
+                        &Default::default(),
+                    )
+                    .unwrap()
+                })
             });
         }
     }

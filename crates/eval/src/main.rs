@@ -907,8 +907,13 @@ fn bench_cmd(a: BenchArgs) -> CmdResult {
     let exe = std::env::current_exe()?;
     let runs = a.runs.max(1);
     let mut cells = Vec::new();
-    println!("median of {runs} runs, seconds (solve; initialization separately where the solver reports it)");
-    println!("{:<14} {:<12} {:>10} {:>10} {:>6}", "file", "solver", "solve_s", "init_s", "iters");
+    println!(
+        "median of {runs} runs, seconds (solve; initialization separately where the solver reports it)"
+    );
+    println!(
+        "{:<14} {:<12} {:>10} {:>10} {:>6}",
+        "file", "solver", "solve_s", "init_s", "iters"
+    );
     for f in &a.files {
         let input = dir.join(format!("{f}.g2o"));
         if !input.is_file() {
@@ -917,14 +922,26 @@ fn bench_cmd(a: BenchArgs) -> CmdResult {
         for s in &a.solvers {
             let (mut times, mut inits, mut iters) = (Vec::new(), Vec::new(), 0);
             for _ in 0..runs {
-                let out = std::process::Command::new(&exe).args(["solve", "--solver", s]).arg("--input").arg(&input).output()?;
+                let out = std::process::Command::new(&exe)
+                    .args(["solve", "--solver", s])
+                    .arg("--input")
+                    .arg(&input)
+                    .output()?;
                 if !out.status.success() {
-                    return Err(format!("{f} {s}: {}", String::from_utf8_lossy(&out.stderr).trim()).into());
+                    return Err(format!(
+                        "{f} {s}: {}",
+                        String::from_utf8_lossy(&out.stderr).trim()
+                    )
+                    .into());
                 }
                 let text = String::from_utf8_lossy(&out.stdout);
-                let j: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or("{}"))?;
+                let j: serde_json::Value =
+                    serde_json::from_str(text.lines().last().unwrap_or("{}"))?;
                 times.push(j["time_s"].as_f64().unwrap_or(f64::NAN));
-                if let Some(i) = j["init_time_s"].as_f64().or(j["time_split"]["init"].as_f64()) {
+                if let Some(i) = j["init_time_s"]
+                    .as_f64()
+                    .or(j["time_split"]["init"].as_f64())
+                {
                     inits.push(i);
                 }
                 iters = j["iterations"].as_u64().unwrap_or(0);

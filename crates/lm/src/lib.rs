@@ -192,18 +192,12 @@ pub fn edge_weight(info: &Matrix3<f64>, z: &Pose2, w: Weights) -> Result<Matrix3
                 .unwrap_or(pudq::se2_to_pudq_info(info)),
         ),
         Weights::Isotropic => {
-            let (kappa, tau) = isotropic(info).ok_or_else(|| {
+            let (kappa, tau) = posegraph::isotropic_weights(info).ok_or_else(|| {
                 GraphError::LinearAlgebra("singular translational information".into())
             })?;
             Matrix3::from_diagonal(&Vector3::new(tau, tau, 2.0 * kappa))
         }
     })
-}
-
-fn isotropic(info: &Matrix3<f64>) -> Option<(f64, f64)> {
-    let itt = nalgebra::Matrix2::new(info[(0, 0)], info[(0, 1)], info[(0, 1)], info[(1, 1)]);
-    let tau = 2.0 / itt.try_inverse()?.trace();
-    (tau.is_finite() && tau > 0.0).then_some((info[(2, 2)], tau))
 }
 
 /// The LM problem: edges, weights, and the sparse pattern.

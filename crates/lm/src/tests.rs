@@ -1,65 +1,10 @@
 use super::*;
-use posegraph::{Edge, Vertex};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
 fn random_graph(n: usize, extra: usize, seed: u64) -> (PoseGraph, Vec<Pose2>) {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let truth: Vec<Pose2> = (0..n)
-        .map(|_| {
-            Pose2::new(
-                rng.random_range(-5.0..5.0),
-                rng.random_range(-5.0..5.0),
-                rng.random_range(-3.1..3.1),
-            )
-        })
-        .collect();
-    let mut pairs: Vec<(usize, usize)> = (0..n - 1).map(|k| (k, k + 1)).collect();
-    while pairs.len() < n - 1 + extra {
-        let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
-        if a != b {
-            pairs.push((a, b));
-        }
-    }
-    let edges = pairs
-        .into_iter()
-        .map(|(i, j)| {
-            let eps = Pose2::new(
-                rng.random_range(-0.1..0.1),
-                rng.random_range(-0.1..0.1),
-                rng.random_range(-0.1..0.1),
-            );
-            let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            Edge {
-                i,
-                j,
-                measurement: truth[i].between(&truth[j]).compose(&eps),
-                information: a * a.transpose() + Matrix3::identity(),
-            }
-        })
-        .collect();
-    let g = PoseGraph {
-        vertices: truth
-            .iter()
-            .enumerate()
-            .map(|(k, p)| Vertex {
-                id: k as i64,
-                pose: *p,
-            })
-            .collect(),
-        edges,
-        ..Default::default()
-    };
-    let init = truth
-        .iter()
-        .map(|p| {
-            p.compose(&Pose2::new(
-                rng.random_range(-0.2..0.2),
-                rng.random_range(-0.2..0.2),
-                rng.random_range(-0.2..0.2),
-            ))
-        })
-        .collect();
+    let g = posegraph::synthetic::random_graph(n, extra, 0.1, seed);
+    let init = posegraph::synthetic::perturb(&g.poses(), 0.2, seed + 1000);
     (g, init)
 }
 

@@ -10,9 +10,10 @@ pub mod init;
 pub mod io;
 pub mod metrics;
 pub mod sparse;
+pub mod synthetic;
 
 pub use error::{GraphError, LineError};
-pub use graph::{Edge, PoseGraph, Vertex};
+pub use graph::{Edge, PoseGraph, Vertex, isotropic_weights};
 pub use init::{
     InitMethod, chordal_initialization, initialize, odometry_initialization, random_initialization,
 };

@@ -31,17 +31,7 @@ pub struct IsoEdge {
     pub t: Vector2<f64>,
 }
 
-/// SE-Sync's isotropic weights from a g2o information matrix, exactly as SE-Sync's `read_g2o_file`
-/// computes them for 2D: `tau = 2 / tr((I_tt)^-1)` with `I_tt = [[I11, I12], [I12, I22]]`, and
-/// `kappa = I33` (the information-divergence-minimizing isotropic approximations; the cross terms
-/// `I13`, `I23` are dropped). Returns `None` if the translational block is singular.
-pub fn isotropic_weights(info: &nalgebra::Matrix3<f64>) -> Option<(f64, f64)> {
-    let itt = Matrix2::new(info[(0, 0)], info[(0, 1)], info[(0, 1)], info[(1, 1)]);
-    let cov = itt.try_inverse()?;
-    let tau = 2.0 / cov.trace();
-    let kappa = info[(2, 2)];
-    (tau.is_finite() && tau > 0.0 && kappa > 0.0).then_some((kappa, tau))
-}
+pub use posegraph::isotropic_weights;
 
 fn rot(theta: f64) -> Matrix2<f64> {
     let (s, c) = theta.sin_cos();

@@ -1,57 +1,11 @@
 use super::*;
 use nalgebra::Matrix3;
-use posegraph::{Edge, Vertex};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use rtr::Problem;
 
 fn random_graph(n: usize, extra: usize, noise: f64, seed: u64) -> PoseGraph {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let truth: Vec<Pose2> = (0..n)
-        .map(|_| {
-            Pose2::new(
-                rng.random_range(-5.0..5.0),
-                rng.random_range(-5.0..5.0),
-                rng.random_range(-3.1..3.1),
-            )
-        })
-        .collect();
-    let mut pairs: Vec<(usize, usize)> = (0..n - 1).map(|k| (k, k + 1)).collect();
-    while pairs.len() < n - 1 + extra {
-        let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
-        if a != b {
-            pairs.push((a, b));
-        }
-    }
-    let edges = pairs
-        .into_iter()
-        .map(|(i, j)| {
-            let eps = Pose2::new(
-                noise * rng.random_range(-1.0..1.0),
-                noise * rng.random_range(-1.0..1.0),
-                noise * rng.random_range(-1.0..1.0),
-            );
-            let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            Edge {
-                i,
-                j,
-                measurement: truth[i].between(&truth[j]).compose(&eps),
-                information: a * a.transpose() + Matrix3::identity() * 2.0,
-            }
-        })
-        .collect();
-    PoseGraph {
-        vertices: truth
-            .iter()
-            .enumerate()
-            .map(|(k, p)| Vertex {
-                id: k as i64,
-                pose: *p,
-            })
-            .collect(),
-        edges,
-        ..Default::default()
-    }
+    posegraph::synthetic::random_graph(n, extra, noise, seed)
 }
 
 #[test]
