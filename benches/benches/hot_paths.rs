@@ -27,6 +27,7 @@ fn hot_paths(c: &mut Criterion) {
     });
     let mut pc = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Cholesky).unwrap();
     pc.linearize(&x, &mut grad);
+    pc.prepare_model();
     let mut z = vec![0.0; n];
     group.bench_function("one preconditioned tCG step (Hv + Cholesky solve)", |b| {
         b.iter(|| {
@@ -36,7 +37,12 @@ fn hot_paths(c: &mut Criterion) {
     });
     group.bench_function(
         "cholesky refactorization (linearize with preconditioner)",
-        |b| b.iter(|| pc.linearize(black_box(&x), &mut grad)),
+        |b| {
+            b.iter(|| {
+                pc.linearize(black_box(&x), &mut grad);
+                pc.prepare_model();
+            })
+        },
     );
     group.bench_function("chordal initialization", |b| {
         b.iter(|| posegraph::chordal_initialization(black_box(&g)).unwrap())

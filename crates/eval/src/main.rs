@@ -395,28 +395,38 @@ fn print_iteration(i: &rtr::IterInfo) -> bool {
 
 fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
     use std::io::Write;
+    // Non-finite values (a NonFinite stop) are written as empty fields: no NaN reaches a file.
+    let num = |v: f64| {
+        if v.is_finite() {
+            v.to_string()
+        } else {
+            String::new()
+        }
+    };
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         w,
         "k,time_s,cost,grad_norm,radius,rho,accepted,inner_iterations,tcg_stop"
     )?;
     for h in history {
-        let rho = if h.rho.is_finite() {
-            h.rho.to_string()
-        } else {
-            String::new()
-        };
         let stop = h.tcg_stop.map(|s| format!("{s:?}")).unwrap_or_default();
         writeln!(
             w,
             "{},{},{},{},{},{},{},{},{}",
-            h.k, h.time_s, h.cost, h.grad_norm, h.radius, rho, h.accepted, h.inner_iterations, stop
+            h.k,
+            h.time_s,
+            num(h.cost),
+            num(h.grad_norm),
+            num(h.radius),
+            num(h.rho),
+            h.accepted,
+            h.inner_iterations,
+            stop
         )?;
     }
     w.flush()
 }
 
-/// Adds rpe_l, rpe_e and ate against `--truth` to a summary.
 fn add_truth_metrics(
     a: &SolveArgs,
     g: &PoseGraph,

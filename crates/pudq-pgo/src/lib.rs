@@ -303,12 +303,15 @@ impl rtr::Problem for PudqPgo {
             self.jac_i[k] = ja;
             self.jac_j[k] = jb;
         }
+        f
+    }
+
+    fn prepare_model(&mut self) {
         match self.preconditioner {
             Preconditioner::None => {}
             Preconditioner::Jacobi => self.build_jacobi(),
             Preconditioner::Cholesky => self.build_cholesky(),
         }
-        f
     }
 
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {

@@ -24,6 +24,7 @@ fn check_gradient_and_gauss_newton(graph: &PoseGraph, init: &[Pose2], info: Info
     let n = p.tangent_len();
     let mut g = vec![0.0; n];
     let f0 = p.linearize(&x, &mut g);
+    p.prepare_model();
     assert!((f0 - p.cost(&x)).abs() <= 1e-12 * f0.abs());
     let mut rng = StdRng::seed_from_u64(99);
     for _ in 0..5 {

@@ -35,6 +35,11 @@ pub trait Problem {
     /// [`Problem::hess_vec`] and [`Problem::precondition`] need at `x` (Jacobians, factorizations).
     fn linearize(&mut self, x: &Self::Point, grad: &mut [f64]) -> f64;
 
+    /// Called once per linearized point, just before its first trust-region subproblem (so never after
+    /// the point that meets the stopping test): build what only the model needs, e.g. a preconditioner
+    /// factorization. Default: nothing.
+    fn prepare_model(&mut self) {}
+
     /// `out = H v`, the (approximate) Hessian at the last linearized point applied to `v`.
     fn hess_vec(&self, v: &[f64], out: &mut [f64]);
 
@@ -441,6 +446,7 @@ pub fn solve<P: Problem>(
     }];
     let mut total_inner = 0;
     let mut k = 0;
+    let mut model_ready = false;
     let mut stop = if observer.observe(&history[0]) {
         None
     } else {
@@ -467,6 +473,10 @@ pub fn solve<P: Problem>(
             break;
         }
         k += 1;
+        if !model_ready {
+            problem.prepare_model();
+            model_ready = true;
+        }
         let (tcg_stop, inner) = tcg.solve(problem, &grad, radius, settings, max_inner);
         total_inner += inner;
         let x_prop = problem.retract(&x, &tcg.eta);
@@ -493,6 +503,7 @@ pub fn solve<P: Problem>(
             let f_old = f;
             x = x_prop;
             f = problem.linearize(&x, &mut grad);
+            model_ready = false;
             grad_norm = dot(&grad, &grad).sqrt();
             if let Some(tol) = settings.rel_decrease_tol
                 && (f_old - f) <= tol * f_old.abs()
