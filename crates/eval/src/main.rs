@@ -663,20 +663,7 @@ fn solve(a: SolveArgs) -> CmdResult {
         "information": information.name(),
         "preconditioner": a.preconditioner.name(),
     });
-    if let Some(tp) = &a.truth {
-        let truth = read(tp, &a.read, false)?;
-        let m = metrics(&g.with_poses(&result.poses), &truth)?;
-        println!(
-            "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
-            tp.display(),
-            m.rpe_l,
-            m.rpe_e,
-            m.ate
-        );
-        summary["rpe_l"] = json!(m.rpe_l);
-        summary["rpe_e"] = json!(m.rpe_e);
-        summary["ate"] = json!(m.ate);
-    }
+    add_truth_metrics(&a, &g, &result.poses, &mut summary)?;
     Ok(summary)
 }
 
