@@ -56,6 +56,9 @@ pub enum LineError {
     /// An edge from a vertex to itself.
     #[error("edge from vertex {0} to itself (self-loop)")]
     SelfLoop(i64),
+    /// A line that is not valid UTF-8 text.
+    #[error("the line is not valid UTF-8 text")]
+    NotUtf8,
     /// An information matrix that is not symmetric positive definite.
     #[error("information matrix is not positive definite: {0}")]
     NotPositiveDefinite(String),

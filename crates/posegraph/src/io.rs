@@ -71,12 +71,16 @@ pub fn parse_g2o(
     let mut lineno = 0usize;
     loop {
         buf.clear();
-        let n = reader
-            .read_line(&mut buf)
-            .map_err(|source| GraphError::Io {
-                path: name.to_string(),
-                source,
-            })?;
+        let n = reader.read_line(&mut buf).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::InvalidData {
+                line_err(lineno + 1, LineError::NotUtf8)
+            } else {
+                GraphError::Io {
+                    path: name.to_string(),
+                    source,
+                }
+            }
+        })?;
         if n == 0 {
             break;
         }

@@ -173,6 +173,19 @@ fn malformed_lines_are_reported_with_line_and_reason() {
 }
 
 #[test]
+fn binary_garbage_names_the_line() {
+    let bytes = b"VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 \xff\xfe 0\n".to_vec();
+    match parse_g2o(&bytes[..], "bin.g2o", &ReadOptions::default()) {
+        Err(GraphError::Line {
+            line: 2,
+            kind: LineError::NotUtf8,
+            ..
+        }) => {}
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn unknown_tags_can_be_skipped_explicitly() {
     let text = format!("{TRIANGLE}VERTEX_XY 9 1 1\nEDGE_SE2_XY 0 9 1 1 1 0 1\nVERTEX_XY 10 1 1\n");
     assert!(parse(&text).is_err());
