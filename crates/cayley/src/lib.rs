@@ -190,11 +190,14 @@ impl RotationAveraging {
             }
         };
         // Equality constraints sum_k a_k X_(r_k c_k) = b, X entries counted once (symmetric).
-        let mut rows: Vec<(Vec<(usize, usize, f64)>, f64)> = Vec::new();
-        rows.push((vec![(0, 0, 1.0)], 1.0));
-        rows.push((vec![(1, 1, 1.0), (2, 2, 1.0)], 1.0));
-        rows.push((vec![(3, 3, 1.0), (4, 4, 1.0)], 1.0));
-        rows.push((vec![(1, 3, 1.0), (2, 4, 1.0)], 0.0));
+        // (terms (row, col, coefficient), right-hand side); orthonormality of C first.
+        type Row = (Vec<(usize, usize, f64)>, f64);
+        let mut rows: Vec<Row> = vec![
+            (vec![(0, 0, 1.0)], 1.0),
+            (vec![(1, 1, 1.0), (2, 2, 1.0)], 1.0),
+            (vec![(3, 3, 1.0), (4, 4, 1.0)], 1.0),
+            (vec![(1, 3, 1.0), (2, 4, 1.0)], 0.0),
+        ];
         for (k, &a) in self.angles.iter().enumerate() {
             let p = 5 + k;
             let (s, c) = a.sin_cos();
