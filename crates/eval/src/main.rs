@@ -42,6 +42,27 @@ enum Command {
     Generate(GenerateArgs),
     /// Compact speed table: median solve time per solver and dataset over repeated runs.
     Bench(BenchArgs),
+    /// Tightness study of the Cayley relaxations (so far: planar rotation averaging, paper Fig. 2).
+    CayleyStudy(CayleyStudyArgs),
+}
+
+#[derive(Args)]
+struct CayleyStudyArgs {
+    /// A few trials per noise level (under a minute).
+    #[arg(long)]
+    quick: bool,
+    /// Trials per noise level (default 100, or 10 with --quick).
+    #[arg(long)]
+    trials: Option<usize>,
+    /// Rotations averaged per trial.
+    #[arg(long, default_value_t = 10)]
+    m: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -246,6 +267,7 @@ fn main() -> ExitCode {
         Command::Table1(a) => table1_cmd(a),
         Command::Generate(a) => generate_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::CayleyStudy(a) => cayley_study_cmd(a),
     };
     match result {
         Ok(summary) => {
@@ -949,4 +971,89 @@ fn bench_cmd(a: BenchArgs) -> CmdResult {
         }
     }
     Ok(json!({"runs": runs, "data_dir": dir.display().to_string(), "cells": cells}))
+}
+
+fn cayley_study_cmd(a: CayleyStudyArgs) -> CmdResult {
+    use rand::{RngExt, SeedableRng};
+    use rand_distr::Distribution;
+    let start = Instant::now();
+    let trials = a.trials.unwrap_or(if a.quick { 10 } else { 100 });
+    if trials == 0 || a.m == 0 {
+        return Err("--trials and --m must be at least 1".into());
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
+    let csv_path = a.out.join("cayley_rotation_averaging.csv");
+    let mut w =
+        csv::Writer::from_path(&csv_path).map_err(|e| format!("{}: {e}", csv_path.display()))?;
+    w.write_record([
+        "sigma",
+        "trial",
+        "log_svr",
+        "rank1",
+        "sdp_cost",
+        "global_cost",
+        "local_cost",
+        "local_is_global",
+        "det",
+    ])?;
+    let (mut rank1, mut local) = (Vec::new(), Vec::new());
+    println!("{:>6} {:>8} {:>8}", "sigma", "rank-1", "local");
+    for (si, &sigma) in sigmas.iter().enumerate() {
+        let normal = rand_distr::Normal::new(0.0, sigma)?;
+        let (mut n_r1, mut n_loc) = (0, 0);
+        for t in 0..trials {
+            let mut rng =
+                rand::rngs::StdRng::seed_from_u64(a.seed ^ ((si as u64) << 32) ^ t as u64);
+            let truth = rng.random_range(-3.0..3.0);
+            let angles = (0..a.m)
+                .map(|_| pudq::wrap_angle(truth + cayley::cay(normal.sample(&mut rng))))
+                .collect();
+            let p = cayley::RotationAveraging {
+                angles,
+                weights: vec![1.0 / (sigma * sigma); a.m],
+            };
+            let best = p.brute_force(20_000)?;
+            let sdp = p.sdp_solve()?;
+            let loc =
+                p.local_solve(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))?;
+            let is_r1 = sdp.log_svr >= 5.0;
+            let is_glob = loc.cost <= best.cost * (1.0 + 1e-6);
+            n_r1 += usize::from(is_r1);
+            n_loc += usize::from(is_glob);
+            let num = |v: f64| {
+                if v.is_finite() {
+                    v.to_string()
+                } else {
+                    String::new()
+                }
+            };
+            w.write_record([
+                sigma.to_string(),
+                t.to_string(),
+                num(sdp.log_svr),
+                is_r1.to_string(),
+                num(sdp.sdp_cost),
+                num(best.cost),
+                num(loc.cost),
+                is_glob.to_string(),
+                num(sdp.det),
+            ])?;
+        }
+        let (fr, fl) = (n_r1 as f64 / trials as f64, n_loc as f64 / trials as f64);
+        println!("{sigma:>6} {fr:>8.2} {fl:>8.2}");
+        rank1.push((sigma, fr));
+        local.push((sigma, fl));
+    }
+    w.flush()?;
+    let figures = plots::cayley_study(&a.out, &rank1, &local)?;
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "figures": figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "trials_per_sigma": trials,
+        "rank1_fraction": rank1.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_global_fraction": local.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "sigma": sigmas,
+        "wall_time_s": start.elapsed().as_secs_f64(),
+    }))
 }

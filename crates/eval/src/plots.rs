@@ -19,7 +19,7 @@ fn register_font() {
     });
 }
 
-const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -53,10 +53,10 @@ macro_rules! both {
 }
 
 /// A series for a line chart.
-struct Series {
-    name: String,
-    points: Vec<(f64, f64)>,
-    color: RGBColor,
+pub(crate) struct Series {
+    pub(crate) name: String,
+    pub(crate) points: Vec<(f64, f64)>,
+    pub(crate) color: RGBColor,
 }
 
 fn line_chart<DB: DrawingBackend>(
@@ -353,5 +353,33 @@ pub fn fig3(
             &t,
         )
         .and_then(|_| draw_graph(&r, &format!("{name}: PUDQ-RTR estimate"), graph, &est, &t))
+    })
+}
+
+/// Figure 2 analogue (rotation averaging): fraction of rank-1 SDP solutions and of random-start local
+/// solves reaching the global minimum, vs sigma.
+pub fn cayley_study(out: &Path, rank1: &[(f64, f64)], local: &[(f64, f64)]) -> Res<Vec<PathBuf>> {
+    let series = [
+        Series {
+            name: "SDP rank 1 (log SVR >= 5)".into(),
+            points: rank1.to_vec(),
+            color: COLORS[0],
+        },
+        Series {
+            name: "local solver reaches global minimum".into(),
+            points: local.to_vec(),
+            color: COLORS[2],
+        },
+    ];
+    both!(&out.join("cayley_rotation_averaging"), (800, 520), |area| {
+        line_chart(
+            &area,
+            "Planar rotation averaging (Cayley), 10 rotations",
+            "sigma [rad]",
+            "fraction of trials",
+            &series,
+            true,
+            false,
+        )
     })
 }

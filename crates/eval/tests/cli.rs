@@ -282,3 +282,25 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
         );
     }
 }
+
+#[test]
+fn cayley_study_quick_writes_csv_and_figure() {
+    let out = tmp("cayley");
+    let o = out.display().to_string();
+    let j = summary(&pgo(&[
+        "cayley-study",
+        "--quick",
+        "--trials",
+        "3",
+        "--out",
+        &o,
+    ]));
+    let r1 = j["rank1_fraction"].as_array().unwrap();
+    assert_eq!(r1.len(), 10);
+    // Low noise: every relaxation is rank 1.
+    assert_eq!(r1[0].as_f64(), Some(1.0));
+    let rows = csv_rows(&out.join("cayley_rotation_averaging.csv"));
+    assert_eq!(rows.len(), 30);
+    let png = std::fs::read(out.join("cayley_rotation_averaging.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+}
