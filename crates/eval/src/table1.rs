@@ -3,7 +3,8 @@
 //! Each run is a child `pgo solve` process (isolation from crashes, a hard `--timeout`, and the same
 //! JSON interface users script against). Rows are appended and synced one at a time, so an
 //! interrupted sweep (Ctrl-C, kill -9) loses at most the run in flight; a re-run skips rows whose key
-//! `(data, dataset, trial, solver, settings)` is already present, unless `--force`.
+//! `(data, dataset, trial, solver, settings)` is already present from the same code version, unless
+//! `--force`; rows from another code version are recomputed and replaced.
 
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
@@ -418,20 +419,23 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         .iter()
         .flat_map(|t| s.solvers.iter().map(move |sv| (t, sv)))
         .collect();
-    if s.force {
-        let redo: HashSet<_> = jobs
-            .iter()
-            .map(|(t, sv)| {
-                (
-                    s.data_label.clone(),
-                    t.dataset.clone(),
-                    t.trial,
-                    (*sv).clone(),
-                    settings_of(sv),
-                )
-            })
-            .collect();
-        rows.retain(|r| !redo.contains(&r.key()));
+    // Rows of these jobs are recomputed when forced, or when another code version produced them (a
+    // result belongs to the code that computed it); finished rows of this version are kept.
+    let jobs_keys: HashSet<_> = jobs
+        .iter()
+        .map(|(t, sv)| {
+            (
+                s.data_label.clone(),
+                t.dataset.clone(),
+                t.trial,
+                (*sv).clone(),
+                settings_of(sv),
+            )
+        })
+        .collect();
+    let before = rows.len();
+    rows.retain(|r| !(jobs_keys.contains(&r.key()) && (s.force || r.code_version != version)));
+    if rows.len() != before {
         write_rows(&csv_path, &rows)?;
     }
     let done: HashSet<_> = rows.iter().map(Row::key).collect();
