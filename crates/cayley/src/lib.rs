@@ -176,22 +176,8 @@ impl RotationAveraging {
         self.validate()?;
         let m = self.angles.len();
         let n = 5 + m; // [1, c1x, c1y, c2x, c2y, phi_1..phi_M]
-        let nv = n * (n + 1) / 2;
-        let idx = |r: usize, c: usize| {
-            let (r, c) = (r.min(c), r.max(c));
-            c * (c + 1) / 2 + r
-        };
-        // Coefficient of X_rc (symmetric) on the scaled svec variable.
-        let coef = |r: usize, c: usize| {
-            if r == c {
-                1.0
-            } else {
-                std::f64::consts::FRAC_1_SQRT_2
-            }
-        };
         // Equality constraints sum_k a_k X_(r_k c_k) = b, X entries counted once (symmetric).
         // (terms (row, col, coefficient), right-hand side); orthonormality of C first.
-        type Row = (Vec<(usize, usize, f64)>, f64);
         let mut rows: Vec<Row> = vec![
             (vec![(0, 0, 1.0)], 1.0),
             (vec![(1, 1, 1.0), (2, 2, 1.0)], 1.0),
@@ -226,58 +212,11 @@ impl RotationAveraging {
                 ));
             }
         }
-        let ne = rows.len();
-        let (mut ii, mut jj, mut vv) = (Vec::new(), Vec::new(), Vec::new());
-        let mut b = vec![0.0; ne + nv];
-        for (r, (terms, rhs)) in rows.iter().enumerate() {
-            // Merge terms on the same entry (the X_00 term of the first constraints).
-            let mut merged: std::collections::BTreeMap<usize, f64> = Default::default();
-            for &(a, c, v) in terms {
-                // An off-diagonal X_ac appears once in the linear form but stands for X_ac = X_ca.
-                *merged.entry(idx(a, c)).or_insert(0.0) += v * coef(a, c);
-            }
-            for (k, v) in merged {
-                ii.push(r);
-                jj.push(k);
-                vv.push(v);
-            }
-            b[r] = *rhs;
-        }
-        // s = svec(X) in the PSD cone: -I v + s = 0.
-        for k in 0..nv {
-            ii.push(ne + k);
-            jj.push(k);
-            vv.push(-1.0);
-        }
-        let a_mat = CscMatrix::new_from_triplets(ne + nv, nv, ii, jj, vv);
-        let mut q = vec![0.0; nv];
+        let mut cost = Vec::new();
         for (k, w) in self.weights.iter().enumerate() {
-            q[idx(5 + k, 5 + k)] = *w;
+            cost.push((5 + k, 5 + k, *w));
         }
-        let p_mat = CscMatrix::<f64>::zeros((nv, nv));
-        let cones = [
-            SupportedConeT::ZeroConeT(ne),
-            SupportedConeT::PSDTriangleConeT(n),
-        ];
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .tol_gap_abs(1e-10)
-            .tol_gap_rel(1e-10)
-            .tol_feas(1e-10)
-            .build()
-            .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
-        let mut solver = DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings)
-            .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
-        solver.solve();
-        let v = &solver.solution.x;
-        let x = DMatrix::from_fn(n, n, |r, c| {
-            v[idx(r, c)]
-                * if r == c {
-                    1.0
-                } else {
-                    std::f64::consts::FRAC_1_SQRT_2
-                }
-        });
+        let (x, status) = shor(n, &rows, &cost)?;
         let eig = x.clone().symmetric_eigen();
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by(|&a, &c| eig.eigenvalues[c].total_cmp(&eig.eigenvalues[a]));
@@ -299,9 +238,89 @@ impl RotationAveraging {
             sdp_cost: (0..m).map(|k| self.weights[k] * x[(5 + k, 5 + k)]).sum(),
             log_svr: (l1 / l2).log10(),
             det: c1x * c2y - c1y * c2x,
-            status: format!("{:?}", solver.solution.status),
+            status,
         })
     }
+}
+
+/// An equality constraint `sum_k a_k X_(r_k, c_k) = b` on the symmetric lifted matrix (each
+/// off-diagonal entry named once, for either order).
+pub type Row = (Vec<(usize, usize, f64)>, f64);
+
+/// Shor's relaxation (eq. 20/21): `min sum w X_(r,c)` over `X >= 0` (side `n`) subject to `rows`,
+/// solved by clarabel in the primal form (`svec(X)` as the variables, scaled upper triangle). Returns
+/// `X` and clarabel's status.
+pub fn shor(
+    n: usize,
+    rows: &[Row],
+    cost: &[(usize, usize, f64)],
+) -> Result<(DMatrix<f64>, String), CayleyError> {
+    let nv = n * (n + 1) / 2;
+    let idx = |r: usize, c: usize| {
+        let (r, c) = (r.min(c), r.max(c));
+        c * (c + 1) / 2 + r
+    };
+    // Coefficient of X_rc on the scaled svec variable (off-diagonals are stored times sqrt 2).
+    let coef = |r: usize, c: usize| {
+        if r == c {
+            1.0
+        } else {
+            std::f64::consts::FRAC_1_SQRT_2
+        }
+    };
+    let ne = rows.len();
+    let (mut ii, mut jj, mut vv) = (Vec::new(), Vec::new(), Vec::new());
+    let mut b = vec![0.0; ne + nv];
+    for (r, (terms, rhs)) in rows.iter().enumerate() {
+        // Merge terms on the same entry (the X_00 term of the first constraints).
+        let mut merged: std::collections::BTreeMap<usize, f64> = Default::default();
+        for &(a, c, v) in terms {
+            // An off-diagonal X_ac appears once in the linear form but stands for X_ac = X_ca.
+            *merged.entry(idx(a, c)).or_insert(0.0) += v * coef(a, c);
+        }
+        for (k, v) in merged {
+            ii.push(r);
+            jj.push(k);
+            vv.push(v);
+        }
+        b[r] = *rhs;
+    }
+    // s = svec(X) in the PSD cone: -I v + s = 0.
+    for k in 0..nv {
+        ii.push(ne + k);
+        jj.push(k);
+        vv.push(-1.0);
+    }
+    let a_mat = CscMatrix::new_from_triplets(ne + nv, nv, ii, jj, vv);
+    let mut q = vec![0.0; nv];
+    for &(r, c, w) in cost {
+        q[idx(r, c)] += w * coef(r, c);
+    }
+    let p_mat = CscMatrix::<f64>::zeros((nv, nv));
+    let cones = [
+        SupportedConeT::ZeroConeT(ne),
+        SupportedConeT::PSDTriangleConeT(n),
+    ];
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
+        .build()
+        .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
+    let mut solver = DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings)
+        .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
+    solver.solve();
+    let v = &solver.solution.x;
+    let x = DMatrix::from_fn(n, n, |r, c| {
+        v[idx(r, c)]
+            * if r == c {
+                1.0
+            } else {
+                std::f64::consts::FRAC_1_SQRT_2
+            }
+    });
+    Ok((x, format!("{:?}", solver.solution.status)))
 }
 
 #[cfg(test)]
