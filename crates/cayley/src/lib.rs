@@ -1,5 +1,6 @@
 //! Cayley-map certifiable relaxations in the plane (Barfoot, Holmes, Duembgen,
-//! `../shared/papers/001_ddbfe2ab6daffe47.txt`). So far: rotation averaging (Sec. 3.1).
+//! `../shared/papers/001_ddbfe2ab6daffe47.txt`). So far: rotation averaging (Sec. 3.1) and pose
+//! averaging with its redundant constraints (Sec. 3.2, [`pose`]).
 //!
 //! # Planar Cayley map (eq. 14)
 //! For SO(2), `phi^ = phi J` with `J = [[0, -1], [1, 0]]` and
@@ -12,6 +13,8 @@
 //! a QCQP; Shor's relaxation replaces `x x^T` by `X >= 0` with `X_00 = 1` (eqs. 18-20). As in the paper,
 //! `det(C) = 1` is dropped and checked on the extracted solution. The solution is rank 1 (tight) when
 //! the log singular-value ratio `log10(s1 / s2)` of `X` is at least 5.
+
+pub mod pose;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};

@@ -99,3 +99,101 @@ fn bad_input_is_an_error() {
     };
     assert!(p.sdp_solve().is_err());
 }
+
+mod pose_averaging {
+    use crate::pose::{PoseAveraging, Redundant};
+    use pudq::Pose2;
+    use rand::rngs::StdRng;
+    use rand::{RngExt, SeedableRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// `M` poses `T~ = cay(xi)^-1 T` (so `xi = cay^-1(T T~^-1)`) about a random truth.
+    fn instance(m: usize, sigma: f64, seed: u64) -> PoseAveraging {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let truth = Pose2::new(
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-3.0..3.0),
+        );
+        let n = Normal::new(0.0, sigma).unwrap();
+        let poses = (0..m)
+            .map(|_| {
+                // A pose whose Cayley residual is (rho, phi): T~ = T (T^-1 cay(xi)^-1 T), built as
+                // composition with the SE(2) element of Cayley coordinates xi.
+                let (rx, ry, phi) = (n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
+                let th = super::cay(phi);
+                // cay(xi^) for SE(2): rotation cay(phi), translation (I - phi J/2)^-1 rho.
+                let d = 1.0 + 0.25 * phi * phi;
+                let t = [(rx - 0.5 * phi * ry) / d, (ry + 0.5 * phi * rx) / d];
+                let e = Pose2::new(t[0], t[1], th);
+                e.inverse().compose(&truth)
+            })
+            .collect();
+        PoseAveraging {
+            poses,
+            w_rho: vec![1.0 / (sigma * sigma); m],
+            w_phi: vec![1.0 / (sigma * sigma); m],
+        }
+    }
+
+    fn best_of_starts(p: &PoseAveraging) -> f64 {
+        let mut best = f64::INFINITY;
+        for z in &p.poses {
+            best = best.min(p.local_solve(z).unwrap().cost);
+        }
+        best
+    }
+
+    #[test]
+    fn every_constraint_family_holds_at_the_lifted_vector_of_any_pose() {
+        let p = instance(6, 0.2, 1);
+        let mut rng = StdRng::seed_from_u64(9);
+        for _ in 0..20 {
+            let t = Pose2::new(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-2.5..2.5),
+            );
+            let Some(x) = p.lift(&t) else { continue };
+            for (family, (terms, rhs)) in p.constraints(Redundant::ALL) {
+                let lhs: f64 = terms.iter().map(|&(a, b, c)| c * x[a] * x[b]).sum();
+                assert!(
+                    (lhs - rhs).abs() < 1e-9 * (1.0 + x.iter().map(|v| v * v).sum::<f64>()),
+                    "{family}: {lhs} vs {rhs}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn tight_at_low_noise_with_the_redundant_constraints() {
+        for seed in 0..8 {
+            let p = instance(10, 0.1, seed);
+            let sdp = p.sdp_solve(Redundant::ALL).unwrap();
+            let best = best_of_starts(&p);
+            println!(
+                "seed {seed}: log SVR {:.2}, SDP {:.9}, polished {:.9}, best local {:.9}",
+                sdp.log_svr, sdp.sdp_cost, sdp.polished.cost, best
+            );
+            assert!(
+                sdp.log_svr >= 5.0,
+                "seed {seed}: not rank 1 ({:.2})",
+                sdp.log_svr
+            );
+            assert!(sdp.polished.cost <= best * (1.0 + 1e-6));
+            assert!((sdp.sdp_cost - sdp.polished.cost).abs() <= 1e-5 * sdp.polished.cost);
+        }
+    }
+
+    #[test]
+    fn redundant_constraints_tighten_the_relaxation() {
+        let (mut with, mut without) = (0, 0);
+        for seed in 0..10 {
+            let p = instance(10, 0.3, 50 + seed);
+            with += usize::from(p.sdp_solve(Redundant::ALL).unwrap().log_svr >= 5.0);
+            without += usize::from(p.sdp_solve(Redundant::NONE).unwrap().log_svr >= 5.0);
+        }
+        println!("rank 1 at sigma 0.3: {with}/10 with redundant constraints, {without}/10 without");
+        assert!(with > without, "with {with}, without {without}");
+    }
+}

@@ -1,0 +1,339 @@
+//! Planar pose averaging with the Cayley map (Sec. 3.2, eqs. 28-35, adapted to d = 2).
+//!
+//! For SE(2), `xi = (rho, phi)`, `xi^ = [[phi J, rho], [0, 0]]`, and the constraint
+//! `(I - xi^/2) T = (I + xi^/2) T~_m` splits into the rotation part
+//! `(I - phi J/2) c_i = (I + phi J/2) c~_i` and the translation part
+//! `(I - phi J/2) r = (I + phi J/2) r~ + rho` (eq. 31). The variables are
+//! `x = [1, c1, c2, r, (rho_m, phi_m)_m]`.
+//!
+//! Redundant constraints, derived for d = 2 (the paper's eqs. 32-35):
+//! - (35): from the rotation part, `c_i - c~_i = phi/2 J (c_i + c~_i)`; from the translation part,
+//!   `r - r~ - rho = phi/2 J (r + r~)`. Premultiplying the latter by `(c_i + c~_i)^T` and substituting
+//!   `phi/2 (c_i + c~_i)^T J = -(c_i - c~_i)^T` gives `1/2 (c_i + c~_i)^T rho = c_i^T r - c~_i^T r~`,
+//!   quadratic in `x` (one per `i` and `m`).
+//! - (32): premultiplying the translation part by `r^T` and using `r^T J r = 0` (J is skew) gives
+//!   `r^T r = r^T r~ + phi/2 r^T J r~ + r^T rho`, quadratic in `x` (one per `m`).
+
+use crate::{CayleyError, Row, shor};
+use nalgebra::{Matrix3, Vector3};
+use pudq::{Pose2, wrap_angle};
+
+/// `cay^-1` on SE(2): `xi = (rho_x, rho_y, phi)` with `xi^ = 2 (T - I)(T + I)^-1`; `None` at a
+/// rotation of pi, where `T + I` is singular.
+pub fn cay_inv_se2(t: &Pose2) -> Option<Vector3<f64>> {
+    let m = t.to_matrix();
+    let a = 2.0 * (m - Matrix3::identity()) * (m + Matrix3::identity()).try_inverse()?;
+    Some(Vector3::new(a[(0, 2)], a[(1, 2)], a[(1, 0)]))
+}
+
+/// A planar pose-averaging problem: measured poses `T~_m` and per-measurement weights on
+/// `(rho, phi)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseAveraging {
+    /// Measured poses.
+    pub poses: Vec<Pose2>,
+    /// Weight of the translational residual `rho_m` (isotropic).
+    pub w_rho: Vec<f64>,
+    /// Weight of the rotational residual `phi_m`.
+    pub w_phi: Vec<f64>,
+}
+
+/// A pose-averaging solution.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseSolution {
+    /// The estimate.
+    pub pose: Pose2,
+    /// Cost `sum xi^T W xi` (eq. 28).
+    pub cost: f64,
+}
+
+/// The SDP solution of pose averaging.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseSdpSolution {
+    /// Extracted from the top eigenvector of `X`.
+    pub solution: PoseSolution,
+    /// The extraction refined by the local solver.
+    pub polished: PoseSolution,
+    /// The relaxation's value.
+    pub sdp_cost: f64,
+    /// `log10(s1 / s2)` of `X`.
+    pub log_svr: f64,
+    /// clarabel's status.
+    pub status: String,
+}
+
+/// Which constraint families to include.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Redundant {
+    /// Eq. 35 family.
+    pub rot_trans: bool,
+    /// Eq. 32 family.
+    pub trans_norm: bool,
+}
+
+impl Redundant {
+    /// All the paper's redundant constraints.
+    pub const ALL: Redundant = Redundant {
+        rot_trans: true,
+        trans_norm: true,
+    };
+    /// None (plain Shor relaxation of eq. 31).
+    pub const NONE: Redundant = Redundant {
+        rot_trans: false,
+        trans_norm: false,
+    };
+}
+
+impl PoseAveraging {
+    fn validate(&self) -> Result<(), CayleyError> {
+        let m = self.poses.len();
+        if m == 0 || self.w_rho.len() != m || self.w_phi.len() != m {
+            return Err(CayleyError::Invalid(
+                "need one weight pair per pose, at least one pose".into(),
+            ));
+        }
+        if self.poses.iter().any(|p| !p.is_finite())
+            || self
+                .w_rho
+                .iter()
+                .chain(&self.w_phi)
+                .any(|w| !(w.is_finite() && *w > 0.0))
+        {
+            return Err(CayleyError::Invalid(
+                "poses must be finite and weights finite and > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The cost (eq. 28) at `t`; infinite when a residual rotation is pi.
+    pub fn cost(&self, t: &Pose2) -> f64 {
+        self.poses
+            .iter()
+            .enumerate()
+            .map(|(k, z)| match cay_inv_se2(&t.compose(&z.inverse())) {
+                Some(xi) => {
+                    self.w_rho[k] * (xi[0] * xi[0] + xi[1] * xi[1]) + self.w_phi[k] * xi[2] * xi[2]
+                }
+                None => f64::INFINITY,
+            })
+            .sum()
+    }
+
+    /// Local solver: Newton on `(x, y, theta)` with central-difference derivatives and backtracking.
+    pub fn local_solve(&self, t0: &Pose2) -> Result<PoseSolution, CayleyError> {
+        self.validate()?;
+        let mut p = Vector3::new(t0.x, t0.y, wrap_angle(t0.theta));
+        let pose = |v: &Vector3<f64>| Pose2::new(v[0], v[1], wrap_angle(v[2]));
+        let mut f = self.cost(&pose(&p));
+        let h = 1e-5;
+        for _ in 0..200 {
+            let fv = |v: Vector3<f64>| self.cost(&pose(&v));
+            let mut g = Vector3::zeros();
+            let mut hm = Matrix3::zeros();
+            for a in 0..3 {
+                let mut ea = Vector3::zeros();
+                ea[a] = h;
+                g[a] = (fv(p + ea) - fv(p - ea)) / (2.0 * h);
+                for b in 0..3 {
+                    let mut eb = Vector3::zeros();
+                    eb[b] = h;
+                    hm[(a, b)] = (fv(p + ea + eb) - fv(p + ea - eb) - fv(p - ea + eb)
+                        + fv(p - ea - eb))
+                        / (4.0 * h * h);
+                }
+            }
+            if !g.iter().all(|v| v.is_finite()) || g.norm() < 1e-9 * (1.0 + f) {
+                break;
+            }
+            let mut step = match nalgebra::Cholesky::new(0.5 * (hm + hm.transpose())) {
+                Some(c) => -c.solve(&g),
+                None => -g * (0.1 / g.norm().max(1e-12)),
+            };
+            let mut accepted = false;
+            for _ in 0..60 {
+                let fc = fv(p + step);
+                if fc.is_finite() && fc < f {
+                    p += step;
+                    p[2] = wrap_angle(p[2]);
+                    f = fc;
+                    accepted = true;
+                    break;
+                }
+                step *= 0.5;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        Ok(PoseSolution {
+            pose: pose(&p),
+            cost: f,
+        })
+    }
+
+    /// Index layout: `[1, c1x, c1y, c2x, c2y, rx, ry, (rho_x, rho_y, phi)_m]`.
+    fn var(m: usize, k: usize) -> usize {
+        7 + 3 * m + k
+    }
+
+    /// The QCQP constraint rows, tagged by family: `"orthonormal"`, `"rotation"`, `"translation"`,
+    /// `"redundant-35"`, `"redundant-32"`.
+    pub fn constraints(&self, redundant: Redundant) -> Vec<(&'static str, Row)> {
+        let mut rows: Vec<(&'static str, Row)> = vec![
+            ("orthonormal", (vec![(0, 0, 1.0)], 1.0)),
+            ("orthonormal", (vec![(1, 1, 1.0), (2, 2, 1.0)], 1.0)),
+            ("orthonormal", (vec![(3, 3, 1.0), (4, 4, 1.0)], 1.0)),
+            ("orthonormal", (vec![(1, 3, 1.0), (2, 4, 1.0)], 0.0)),
+        ];
+        for (m, z) in self.poses.iter().enumerate() {
+            let (rx, ry, phi) = (Self::var(m, 0), Self::var(m, 1), Self::var(m, 2));
+            let (s, c) = z.theta.sin_cos();
+            let rt = [z.x, z.y];
+            let jrt = [-rt[1], rt[0]];
+            for (col, ct) in [(1usize, [c, s]), (3usize, [-s, c])] {
+                let jct = [-ct[1], ct[0]];
+                rows.push((
+                    "rotation",
+                    (
+                        vec![
+                            (0, col, 1.0),
+                            (phi, col + 1, 0.5),
+                            (0, 0, -ct[0]),
+                            (0, phi, -0.5 * jct[0]),
+                        ],
+                        0.0,
+                    ),
+                ));
+                rows.push((
+                    "rotation",
+                    (
+                        vec![
+                            (0, col + 1, 1.0),
+                            (phi, col, -0.5),
+                            (0, 0, -ct[1]),
+                            (0, phi, -0.5 * jct[1]),
+                        ],
+                        0.0,
+                    ),
+                ));
+                if redundant.rot_trans {
+                    // 1/2 (c + c~)^T rho - c^T r + c~^T r~ = 0.
+                    rows.push((
+                        "redundant-35",
+                        (
+                            vec![
+                                (col, rx, 0.5),
+                                (col + 1, ry, 0.5),
+                                (0, rx, 0.5 * ct[0]),
+                                (0, ry, 0.5 * ct[1]),
+                                (col, 5, -1.0),
+                                (col + 1, 6, -1.0),
+                                (0, 0, ct[0] * rt[0] + ct[1] * rt[1]),
+                            ],
+                            0.0,
+                        ),
+                    ));
+                }
+            }
+            // (I - phi J/2) r - (I + phi J/2) r~ - rho = 0, components x and y.
+            rows.push((
+                "translation",
+                (
+                    vec![
+                        (0, 5, 1.0),
+                        (phi, 6, 0.5),
+                        (0, 0, -rt[0]),
+                        (0, phi, -0.5 * jrt[0]),
+                        (0, rx, -1.0),
+                    ],
+                    0.0,
+                ),
+            ));
+            rows.push((
+                "translation",
+                (
+                    vec![
+                        (0, 6, 1.0),
+                        (phi, 5, -0.5),
+                        (0, 0, -rt[1]),
+                        (0, phi, -0.5 * jrt[1]),
+                        (0, ry, -1.0),
+                    ],
+                    0.0,
+                ),
+            ));
+            if redundant.trans_norm {
+                // r^T r - r^T r~ - phi/2 r^T J r~ - r^T rho = 0.
+                rows.push((
+                    "redundant-32",
+                    (
+                        vec![
+                            (5, 5, 1.0),
+                            (6, 6, 1.0),
+                            (0, 5, -rt[0]),
+                            (0, 6, -rt[1]),
+                            (phi, 5, -0.5 * jrt[0]),
+                            (phi, 6, -0.5 * jrt[1]),
+                            (5, rx, -1.0),
+                            (6, ry, -1.0),
+                        ],
+                        0.0,
+                    ),
+                ));
+            }
+        }
+        rows
+    }
+
+    /// The lifted vector `x` of a pose (with its residuals `xi_m = cay^-1(T T~_m^-1)`).
+    pub fn lift(&self, t: &Pose2) -> Option<Vec<f64>> {
+        let (s, c) = t.theta.sin_cos();
+        let mut x = vec![1.0, c, s, -s, c, t.x, t.y];
+        for z in &self.poses {
+            let xi = cay_inv_se2(&t.compose(&z.inverse()))?;
+            x.extend([xi[0], xi[1], xi[2]]);
+        }
+        Some(x)
+    }
+
+    /// Shor's relaxation with the chosen redundant constraints, solved by clarabel.
+    pub fn sdp_solve(&self, redundant: Redundant) -> Result<PoseSdpSolution, CayleyError> {
+        self.validate()?;
+        let m = self.poses.len();
+        let n = 7 + 3 * m;
+        let rows: Vec<Row> = self
+            .constraints(redundant)
+            .into_iter()
+            .map(|(_, r)| r)
+            .collect();
+        let mut cost = Vec::new();
+        for k in 0..m {
+            cost.push((Self::var(k, 0), Self::var(k, 0), self.w_rho[k]));
+            cost.push((Self::var(k, 1), Self::var(k, 1), self.w_rho[k]));
+            cost.push((Self::var(k, 2), Self::var(k, 2), self.w_phi[k]));
+        }
+        let (x, status) = shor(n, &rows, &cost)?;
+        let eig = x.clone().symmetric_eigen();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let (l1, l2) = (
+            eig.eigenvalues[order[0]],
+            eig.eigenvalues[order[1]].abs().max(f64::MIN_POSITIVE),
+        );
+        let u = eig.eigenvectors.column(order[0]);
+        let sc = if u[0] != 0.0 { 1.0 / u[0] } else { 1.0 };
+        let pose = Pose2::new(u[5] * sc, u[6] * sc, (u[2] * sc).atan2(u[1] * sc));
+        let polished = self.local_solve(&pose)?;
+        Ok(PoseSdpSolution {
+            solution: PoseSolution {
+                pose,
+                cost: self.cost(&pose),
+            },
+            polished,
+            sdp_cost: cost.iter().map(|&(r, c, w)| w * x[(r, c)]).sum(),
+            log_svr: (l1 / l2).log10(),
+            status,
+        })
+    }
+}
