@@ -1046,8 +1046,110 @@ fn cayley_study_cmd(a: CayleyStudyArgs) -> CmdResult {
         local.push((sigma, fl));
     }
     w.flush()?;
-    let figures = plots::cayley_study(&a.out, &rank1, &local)?;
+    let mut figures = plots::cayley_study(&a.out, &rank1, &local)?;
+    // Pose averaging (Figs. 5 and 6): tightness with and without the redundant constraints.
+    let pose_sigmas = [0.05, 0.1, 0.3, 0.5, 1.0];
+    let pose_trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
+    let pcsv = a.out.join("cayley_pose_averaging.csv");
+    let mut pw = csv::Writer::from_path(&pcsv).map_err(|e| format!("{}: {e}", pcsv.display()))?;
+    pw.write_record([
+        "sigma",
+        "trial",
+        "log_svr_redundant",
+        "log_svr_plain",
+        "sdp_cost",
+        "polished_cost",
+        "local_cost",
+        "local_is_global",
+    ])?;
+    let (mut p_all, mut p_none, mut p_local) = (Vec::new(), Vec::new(), Vec::new());
+    println!(
+        "pose averaging: {:>6} {:>10} {:>8} {:>8}",
+        "sigma", "redundant", "plain", "local"
+    );
+    for (si, &sigma) in pose_sigmas.iter().enumerate() {
+        let normal = rand_distr::Normal::new(0.0, sigma)?;
+        let (mut na, mut nn, mut nl) = (0, 0, 0);
+        for t in 0..pose_trials {
+            let mut rng =
+                rand::rngs::StdRng::seed_from_u64(a.seed ^ 0x5eed ^ ((si as u64) << 32) ^ t as u64);
+            let truth = pudq::Pose2::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-3.0..3.0),
+            );
+            let poses = (0..a.m)
+                .map(|_| {
+                    let (rx, ry, phi) = (
+                        normal.sample(&mut rng),
+                        normal.sample(&mut rng),
+                        normal.sample(&mut rng),
+                    );
+                    let d = 1.0 + 0.25 * phi * phi;
+                    // cay(xi^) on SE(2): rotation cay(phi), translation (I - phi J/2)^-1 rho.
+                    let e = pudq::Pose2::new(
+                        (rx - 0.5 * phi * ry) / d,
+                        (ry + 0.5 * phi * rx) / d,
+                        cayley::cay(phi),
+                    );
+                    e.inverse().compose(&truth)
+                })
+                .collect();
+            let w = 1.0 / (sigma * sigma);
+            let p = cayley::pose::PoseAveraging {
+                poses,
+                w_rho: vec![w; a.m],
+                w_phi: vec![w; a.m],
+            };
+            let all = p.sdp_solve(cayley::pose::Redundant::ALL)?;
+            let none = p.sdp_solve(cayley::pose::Redundant::NONE)?;
+            let start_pose = pudq::Pose2::new(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.1..3.1),
+            );
+            let loc = p.local_solve(&start_pose)?;
+            let is_glob = all.log_svr >= 5.0 && loc.cost <= all.polished.cost * (1.0 + 1e-6);
+            na += usize::from(all.log_svr >= 5.0);
+            nn += usize::from(none.log_svr >= 5.0);
+            nl += usize::from(is_glob);
+            let num = |v: f64| {
+                if v.is_finite() {
+                    v.to_string()
+                } else {
+                    String::new()
+                }
+            };
+            pw.write_record([
+                sigma.to_string(),
+                t.to_string(),
+                num(all.log_svr),
+                num(none.log_svr),
+                num(all.sdp_cost),
+                num(all.polished.cost),
+                num(loc.cost),
+                is_glob.to_string(),
+            ])?;
+        }
+        let f = |k: usize| k as f64 / pose_trials as f64;
+        println!(
+            "pose averaging: {sigma:>6} {:>10.2} {:>8.2} {:>8.2}",
+            f(na),
+            f(nn),
+            f(nl)
+        );
+        p_all.push((sigma, f(na)));
+        p_none.push((sigma, f(nn)));
+        p_local.push((sigma, f(nl)));
+    }
+    pw.flush()?;
+    figures.extend(plots::cayley_pose_study(&a.out, &p_all, &p_none, &p_local)?);
     Ok(json!({
+        "pose_csv": pcsv.display().to_string(),
+        "pose_sigma": pose_sigmas,
+        "pose_rank1_redundant": p_all.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "pose_rank1_plain": p_none.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "pose_local_global": p_local.iter().map(|p| p.1).collect::<Vec<_>>(),
         "csv": csv_path.display().to_string(),
         "figures": figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "trials_per_sigma": trials,

@@ -102,6 +102,7 @@ where
                 .build_cartesian_2d($xr, $yr)?;
             chart
                 .configure_mesh()
+                .x_labels(6)
                 .x_desc(xlabel)
                 .y_desc(ylabel)
                 .x_label_formatter(&|v| {
@@ -376,6 +377,44 @@ pub fn cayley_study(out: &Path, rank1: &[(f64, f64)], local: &[(f64, f64)]) -> R
             &area,
             "Planar rotation averaging (Cayley), 10 rotations",
             "sigma [rad]",
+            "fraction of trials",
+            &series,
+            true,
+            false,
+        )
+    })
+}
+
+/// Figures 5 and 6 analogue (pose averaging): rank-1 fraction with and without the redundant
+/// constraints, and random-start local solves reaching the global minimum, vs sigma.
+pub fn cayley_pose_study(
+    out: &Path,
+    all: &[(f64, f64)],
+    none: &[(f64, f64)],
+    local: &[(f64, f64)],
+) -> Res<Vec<PathBuf>> {
+    let series = [
+        Series {
+            name: "SDP rank 1, with redundant constraints".into(),
+            points: all.to_vec(),
+            color: COLORS[0],
+        },
+        Series {
+            name: "SDP rank 1, without".into(),
+            points: none.to_vec(),
+            color: COLORS[1],
+        },
+        Series {
+            name: "local solver reaches global minimum".into(),
+            points: local.to_vec(),
+            color: COLORS[2],
+        },
+    ];
+    both!(&out.join("cayley_pose_averaging"), (800, 520), |area| {
+        line_chart(
+            &area,
+            "Planar pose averaging (Cayley), 10 poses",
+            "sigma",
             "fraction of trials",
             &series,
             true,

@@ -303,4 +303,9 @@ fn cayley_study_quick_writes_csv_and_figure() {
     assert_eq!(rows.len(), 30);
     let png = std::fs::read(out.join("cayley_rotation_averaging.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
+    // Pose averaging: tight with the redundant constraints at the lowest noise, never without.
+    assert_eq!(j["pose_rank1_redundant"][0].as_f64(), Some(1.0));
+    assert_eq!(j["pose_rank1_plain"][0].as_f64(), Some(0.0));
+    assert_eq!(csv_rows(&out.join("cayley_pose_averaging.csv")).len(), 15);
+    assert!(out.join("cayley_pose_averaging.png").is_file());
 }
