@@ -26,6 +26,18 @@ pub fn cay_inv_se2(t: &Pose2) -> Option<Vector3<f64>> {
     Some(Vector3::new(a[(0, 2)], a[(1, 2)], a[(1, 0)]))
 }
 
+/// `cay` on SE(2): the pose `cay(xi^)` of `xi = (rho_x, rho_y, phi)`: rotation `cay(phi)`, translation
+/// `(I - phi J/2)^-1 rho`.
+pub fn cay_se2(xi: &Vector3<f64>) -> Pose2 {
+    let (rx, ry, phi) = (xi[0], xi[1], xi[2]);
+    let d = 1.0 + 0.25 * phi * phi;
+    Pose2::new(
+        (rx - 0.5 * phi * ry) / d,
+        (ry + 0.5 * phi * rx) / d,
+        crate::cay(phi),
+    )
+}
+
 /// A planar pose-averaging problem: measured poses `T~_m` and per-measurement weights on
 /// `(rho, phi)`.
 #[derive(Clone, Debug, PartialEq)]

@@ -118,14 +118,12 @@ mod pose_averaging {
         let n = Normal::new(0.0, sigma).unwrap();
         let poses = (0..m)
             .map(|_| {
-                // A pose whose Cayley residual is (rho, phi): T~ = T (T^-1 cay(xi)^-1 T), built as
-                // composition with the SE(2) element of Cayley coordinates xi.
-                let (rx, ry, phi) = (n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
-                let th = super::cay(phi);
-                // cay(xi^) for SE(2): rotation cay(phi), translation (I - phi J/2)^-1 rho.
-                let d = 1.0 + 0.25 * phi * phi;
-                let t = [(rx - 0.5 * phi * ry) / d, (ry + 0.5 * phi * rx) / d];
-                let e = Pose2::new(t[0], t[1], th);
+                let xi = nalgebra::Vector3::new(
+                    n.sample(&mut rng),
+                    n.sample(&mut rng),
+                    n.sample(&mut rng),
+                );
+                let e = crate::pose::cay_se2(&xi);
                 e.inverse().compose(&truth)
             })
             .collect();
@@ -142,6 +140,20 @@ mod pose_averaging {
             best = best.min(p.local_solve(z).unwrap().cost);
         }
         best
+    }
+
+    #[test]
+    fn se2_cayley_map_and_inverse() {
+        let mut rng = StdRng::seed_from_u64(3);
+        for _ in 0..50 {
+            let xi = nalgebra::Vector3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-3.0..3.0),
+            );
+            let back = crate::pose::cay_inv_se2(&crate::pose::cay_se2(&xi)).unwrap();
+            assert!((back - xi).norm() < 1e-10, "{xi} -> {back}");
+        }
     }
 
     #[test]

@@ -1080,18 +1080,12 @@ fn cayley_study_cmd(a: CayleyStudyArgs) -> CmdResult {
             );
             let poses = (0..a.m)
                 .map(|_| {
-                    let (rx, ry, phi) = (
+                    let xi = nalgebra::Vector3::new(
                         normal.sample(&mut rng),
                         normal.sample(&mut rng),
                         normal.sample(&mut rng),
                     );
-                    let d = 1.0 + 0.25 * phi * phi;
-                    // cay(xi^) on SE(2): rotation cay(phi), translation (I - phi J/2)^-1 rho.
-                    let e = pudq::Pose2::new(
-                        (rx - 0.5 * phi * ry) / d,
-                        (ry + 0.5 * phi * rx) / d,
-                        cayley::cay(phi),
-                    );
+                    let e = cayley::pose::cay_se2(&xi);
                     e.inverse().compose(&truth)
                 })
                 .collect();
