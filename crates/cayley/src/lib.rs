@@ -220,16 +220,8 @@ impl RotationAveraging {
             cost.push((5 + k, 5 + k, *w));
         }
         let (x, status) = shor(n, &rows, &cost)?;
-        let eig = x.clone().symmetric_eigen();
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &c| eig.eigenvalues[c].total_cmp(&eig.eigenvalues[a]));
-        let (l1, l2) = (
-            eig.eigenvalues[order[0]],
-            eig.eigenvalues[order[1]].abs().max(f64::MIN_POSITIVE),
-        );
-        let u = eig.eigenvectors.column(order[0]);
-        let s = if u[0] != 0.0 { 1.0 / u[0] } else { 1.0 };
-        let (c1x, c1y, c2x, c2y) = (u[1] * s, u[2] * s, u[3] * s, u[4] * s);
+        let (u, log_svr) = rank_one_factor(&x);
+        let (c1x, c1y, c2x, c2y) = (u[1], u[2], u[3], u[4]);
         let theta = c1y.atan2(c1x);
         let polished = self.local_solve(theta)?;
         Ok(SdpSolution {
@@ -239,11 +231,29 @@ impl RotationAveraging {
             },
             polished,
             sdp_cost: (0..m).map(|k| self.weights[k] * x[(5 + k, 5 + k)]).sum(),
-            log_svr: (l1 / l2).log10(),
+            log_svr,
             det: c1x * c2y - c1y * c2x,
             status,
         })
     }
+}
+
+/// The rank-one factor of a lifted solution `X`: its top eigenvector scaled so that the homogenizing
+/// entry `x_0` is 1, and the log singular-value ratio `log10(s1 / s2)` (rank 1 when at least 5).
+pub fn rank_one_factor(x: &DMatrix<f64>) -> (Vec<f64>, f64) {
+    let n = x.nrows();
+    let eig = x.clone().symmetric_eigen();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &c| eig.eigenvalues[c].total_cmp(&eig.eigenvalues[a]));
+    let l1 = eig.eigenvalues[order[0]];
+    let l2 = if n > 1 {
+        eig.eigenvalues[order[1]].abs().max(f64::MIN_POSITIVE)
+    } else {
+        f64::MIN_POSITIVE
+    };
+    let u = eig.eigenvectors.column(order[0]);
+    let s = if u[0] != 0.0 { 1.0 / u[0] } else { 1.0 };
+    (u.iter().map(|v| v * s).collect(), (l1 / l2).log10())
 }
 
 /// An equality constraint `sum_k a_k X_(r_k, c_k) = b` on the symmetric lifted matrix (each

@@ -326,16 +326,8 @@ impl PoseAveraging {
             cost.push((Self::var(k, 2), Self::var(k, 2), self.w_phi[k]));
         }
         let (x, status) = shor(n, &rows, &cost)?;
-        let eig = x.clone().symmetric_eigen();
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-        let (l1, l2) = (
-            eig.eigenvalues[order[0]],
-            eig.eigenvalues[order[1]].abs().max(f64::MIN_POSITIVE),
-        );
-        let u = eig.eigenvectors.column(order[0]);
-        let sc = if u[0] != 0.0 { 1.0 / u[0] } else { 1.0 };
-        let pose = Pose2::new(u[5] * sc, u[6] * sc, (u[2] * sc).atan2(u[1] * sc));
+        let (u, log_svr) = crate::rank_one_factor(&x);
+        let pose = Pose2::new(u[5], u[6], u[2].atan2(u[1]));
         let polished = self.local_solve(&pose)?;
         Ok(PoseSdpSolution {
             solution: PoseSolution {
@@ -344,7 +336,7 @@ impl PoseAveraging {
             },
             polished,
             sdp_cost: cost.iter().map(|&(r, c, w)| w * x[(r, c)]).sum(),
-            log_svr: (l1 / l2).log10(),
+            log_svr,
             status,
         })
     }

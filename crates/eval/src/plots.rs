@@ -285,45 +285,30 @@ where
         .caption(title, ("sans-serif", 20))
         .margin(10)
         .build_cartesian_2d(x0 - pad..x1 + pad, y0 - pad..y1 + pad)?;
-    let gray = RGBColor(170, 170, 170);
-    chart.draw_series(
+    // Segments of the odometry (`loops = false`) or loop-closure edges between the given poses.
+    let segments = |loops: bool, p: &'_ [pudq::Pose2], style: ShapeStyle| {
         graph
             .edges
             .iter()
-            .filter(|e| !graph.is_loop_closure(e))
-            .map(|e| {
-                PathElement::new(
-                    vec![(truth[e.i].x, truth[e.i].y), (truth[e.j].x, truth[e.j].y)],
-                    gray.stroke_width(3),
-                )
-            }),
-    )?;
-    let red = RGBColor(214, 39, 40).mix(0.35);
-    chart.draw_series(
-        graph
-            .edges
-            .iter()
-            .filter(|e| graph.is_loop_closure(e))
-            .map(|e| {
-                PathElement::new(
-                    vec![(poses[e.i].x, poses[e.i].y), (poses[e.j].x, poses[e.j].y)],
-                    red.stroke_width(1),
-                )
-            }),
-    )?;
-    let blue = RGBColor(31, 119, 180);
-    chart.draw_series(
-        graph
-            .edges
-            .iter()
-            .filter(|e| !graph.is_loop_closure(e))
-            .map(|e| {
-                PathElement::new(
-                    vec![(poses[e.i].x, poses[e.i].y), (poses[e.j].x, poses[e.j].y)],
-                    blue.stroke_width(1),
-                )
-            }),
-    )?;
+            .filter(move |e| graph.is_loop_closure(e) == loops)
+            .map(move |e| PathElement::new(vec![(p[e.i].x, p[e.i].y), (p[e.j].x, p[e.j].y)], style))
+            .collect::<Vec<_>>()
+    };
+    chart.draw_series(segments(
+        false,
+        truth,
+        RGBColor(170, 170, 170).stroke_width(3),
+    ))?;
+    chart.draw_series(segments(
+        true,
+        poses,
+        RGBColor(214, 39, 40).mix(0.35).stroke_width(1),
+    ))?;
+    chart.draw_series(segments(
+        false,
+        poses,
+        RGBColor(31, 119, 180).stroke_width(1),
+    ))?;
     Ok(())
 }
 
