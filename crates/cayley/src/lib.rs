@@ -260,80 +260,156 @@ pub fn rank_one_factor(x: &DMatrix<f64>) -> (Vec<f64>, f64) {
 /// off-diagonal entry named once, for either order).
 pub type Row = (Vec<(usize, usize, f64)>, f64);
 
-/// Shor's relaxation (eq. 20/21): `min sum w X_(r,c)` over `X >= 0` (side `n`) subject to `rows`,
-/// solved by clarabel in the primal form (`svec(X)` as the variables, scaled upper triangle). Returns
-/// `X` and clarabel's status.
+/// Options of [`shor_with`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SdpOptions {
+    /// Let clarabel split the PSD cone along a chordal extension of the data's sparsity pattern.
+    /// Default `true`; `false` keeps one dense cone of side `n` (for timing comparisons).
+    pub chordal: bool,
+    /// clarabel's iteration-loop time limit in seconds (its setup is not covered). Default `None`.
+    pub time_limit: Option<f64>,
+}
+
+impl Default for SdpOptions {
+    fn default() -> Self {
+        SdpOptions {
+            chordal: true,
+            time_limit: None,
+        }
+    }
+}
+
+/// What [`shor_with`] returns.
+#[derive(Clone, Debug)]
+pub struct ShorSolution {
+    /// The lifted solution `X` (clarabel's PSD completion outside the sparsity pattern).
+    pub x: DMatrix<f64>,
+    /// clarabel's status.
+    pub status: String,
+    /// clarabel's interior-point iterations.
+    pub iterations: u32,
+    /// Wall time of setup and solve, in seconds.
+    pub time_s: f64,
+}
+
+/// Index of `X_(r, c)` in clarabel's scaled upper-triangle vectorization (column by column).
+fn svec_index(r: usize, c: usize) -> usize {
+    let (r, c) = (r.min(c), r.max(c));
+    c * (c + 1) / 2 + r
+}
+
+/// Coefficient of `X_rc` on its scaled svec entry (off-diagonals are stored times sqrt 2, and a
+/// linear form naming `X_rc` once stands for `X_rc = X_cr`).
+fn svec_coef(r: usize, c: usize) -> f64 {
+    if r == c {
+        1.0
+    } else {
+        std::f64::consts::FRAC_1_SQRT_2
+    }
+}
+
+/// Shor's relaxation with the default [`SdpOptions`]; returns `X` and clarabel's status.
 pub fn shor(
     n: usize,
     rows: &[Row],
     cost: &[(usize, usize, f64)],
 ) -> Result<(DMatrix<f64>, String), CayleyError> {
+    let s = shor_with(n, rows, cost, &SdpOptions::default())?;
+    Ok((s.x, s.status))
+}
+
+/// Shor's relaxation (eqs. 20-21): `min <Q, X>` over `X >= 0` (side `n`) subject to
+/// `<A_i, X> = b_i` (`rows`), with `Q` given by `cost` terms. It is solved in the dual form
+/// `max b^T y s.t. Q - sum_i y_i A_i >= 0`: clarabel's `s = b - A x` with `b = svec(Q)` and the
+/// columns of `A` the `svec(A_i)`, so the cone's data is exactly the (sparse) aggregate pattern
+/// of the problem and clarabel's chordal decomposition can split it into small cones. The primal `X`
+/// is the cone's dual variable, completed by clarabel. `Q` is scaled to unit mean diagonal for the
+/// interior point (the optimal `X` is unchanged).
+pub fn shor_with(
+    n: usize,
+    rows: &[Row],
+    cost: &[(usize, usize, f64)],
+    options: &SdpOptions,
+) -> Result<ShorSolution, CayleyError> {
+    let start = std::time::Instant::now();
     let nv = n * (n + 1) / 2;
-    let idx = |r: usize, c: usize| {
-        let (r, c) = (r.min(c), r.max(c));
-        c * (c + 1) / 2 + r
-    };
-    // Coefficient of X_rc on the scaled svec variable (off-diagonals are stored times sqrt 2).
-    let coef = |r: usize, c: usize| {
-        if r == c {
-            1.0
-        } else {
-            std::f64::consts::FRAC_1_SQRT_2
-        }
-    };
-    let ne = rows.len();
+    let in_range = |&(a, c, v): &(usize, usize, f64)| a < n && c < n && v.is_finite();
+    if !rows.iter().all(|(t, b)| t.iter().all(in_range) && b.is_finite())
+        || !cost.iter().all(in_range)
+    {
+        return Err(CayleyError::Invalid(format!(
+            "SDP data must be finite and index a lifted matrix of side {n}"
+        )));
+    }
     let (mut ii, mut jj, mut vv) = (Vec::new(), Vec::new(), Vec::new());
-    let mut b = vec![0.0; ne + nv];
-    for (r, (terms, rhs)) in rows.iter().enumerate() {
-        // Merge terms on the same entry (the X_00 term of the first constraints).
+    let mut y_cost = vec![0.0; rows.len()];
+    for (col, (terms, rhs)) in rows.iter().enumerate() {
+        // Merge terms on the same entry (e.g. several constants on X_00).
         let mut merged: std::collections::BTreeMap<usize, f64> = Default::default();
         for &(a, c, v) in terms {
-            // An off-diagonal X_ac appears once in the linear form but stands for X_ac = X_ca.
-            *merged.entry(idx(a, c)).or_insert(0.0) += v * coef(a, c);
+            *merged.entry(svec_index(a, c)).or_insert(0.0) += v * svec_coef(a, c);
         }
         for (k, v) in merged {
-            ii.push(r);
-            jj.push(k);
-            vv.push(v);
+            if v != 0.0 {
+                ii.push(k);
+                jj.push(col);
+                vv.push(v);
+            }
         }
-        b[r] = *rhs;
+        y_cost[col] = -*rhs;
     }
-    // s = svec(X) in the PSD cone: -I v + s = 0.
-    for k in 0..nv {
-        ii.push(ne + k);
-        jj.push(k);
-        vv.push(-1.0);
-    }
-    let a_mat = CscMatrix::new_from_triplets(ne + nv, nv, ii, jj, vv);
-    let mut q = vec![0.0; nv];
+    let mut q: std::collections::BTreeMap<usize, f64> = Default::default();
     for &(r, c, w) in cost {
-        q[idx(r, c)] += w * coef(r, c);
+        *q.entry(svec_index(r, c)).or_insert(0.0) += w * svec_coef(r, c);
     }
-    let p_mat = CscMatrix::<f64>::zeros((nv, nv));
-    let cones = [
-        SupportedConeT::ZeroConeT(ne),
-        SupportedConeT::PSDTriangleConeT(n),
-    ];
-    let settings = DefaultSettingsBuilder::default()
+    let diag: Vec<f64> = (0..n)
+        .filter_map(|k| q.get(&svec_index(k, k)).copied())
+        .filter(|v| *v > 0.0)
+        .collect();
+    let scale = if diag.is_empty() {
+        1.0
+    } else {
+        diag.iter().sum::<f64>() / diag.len() as f64
+    };
+    let mut b = vec![0.0; nv];
+    for (k, v) in q {
+        b[k] = v / scale;
+    }
+    let a_mat = CscMatrix::new_from_triplets(nv, rows.len(), ii, jj, vv);
+    let p_mat = CscMatrix::<f64>::zeros((rows.len(), rows.len()));
+    let cones = [SupportedConeT::PSDTriangleConeT(n)];
+    let mut builder = DefaultSettingsBuilder::default();
+    builder
         .verbose(false)
+        .chordal_decomposition_enable(options.chordal)
+        .chordal_decomposition_merge_method("parent_child".to_string())
+        .max_iter(500)
         .tol_gap_abs(1e-10)
         .tol_gap_rel(1e-10)
-        .tol_feas(1e-10)
+        .tol_feas(1e-10);
+    if let Some(t) = options.time_limit {
+        builder.time_limit(t);
+    }
+    let settings = builder
         .build()
         .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
-    let mut solver = DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings)
+    let mut solver = DefaultSolver::new(&p_mat, &y_cost, &a_mat, &b, &cones, settings)
         .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
     solver.solve();
-    let v = &solver.solution.x;
-    let x = DMatrix::from_fn(n, n, |r, c| {
-        v[idx(r, c)]
-            * if r == c {
-                1.0
-            } else {
-                std::f64::consts::FRAC_1_SQRT_2
-            }
-    });
-    Ok((x, format!("{:?}", solver.solution.status)))
+    let z = &solver.solution.z;
+    if z.len() != nv || z.iter().any(|v| !v.is_finite()) {
+        return Err(CayleyError::Sdp(format!(
+            "clarabel returned no usable solution ({:?})",
+            solver.solution.status
+        )));
+    }
+    let x = DMatrix::from_fn(n, n, |r, c| z[svec_index(r, c)] * svec_coef(r, c));
+    Ok(ShorSolution {
+        x,
+        status: format!("{:?}", solver.solution.status),
+        iterations: solver.solution.iterations,
+        time_s: start.elapsed().as_secs_f64(),
+    })
 }
 
 #[cfg(test)]
