@@ -14,6 +14,7 @@
 //! `det(C) = 1` is dropped and checked on the extracted solution. The solution is rank 1 (tight) when
 //! the log singular-value ratio `log10(s1 / s2)` of `X` is at least 5.
 
+pub mod graph;
 pub mod pose;
 
 use clarabel::algebra::CscMatrix;

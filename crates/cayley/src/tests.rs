@@ -209,3 +209,273 @@ mod pose_averaging {
         assert!(with > without, "with {with}, without {without}");
     }
 }
+
+mod pose_graph {
+    use crate::SdpOptions;
+    use crate::graph::{Attach, CayleyGraph, Factor, cayley_residual, residual, trajectory};
+    use crate::pose::{PoseAveraging, Redundant, cay_inv_se2};
+    use nalgebra::{Matrix3, Vector2, Vector3};
+    use pudq::Pose2;
+    use rand::rngs::StdRng;
+    use rand::{RngExt, SeedableRng};
+
+    fn random_pose(rng: &mut StdRng, scale: f64) -> Pose2 {
+        Pose2::new(
+            rng.random_range(-scale..scale),
+            rng.random_range(-scale..scale),
+            rng.random_range(-3.0..3.0),
+        )
+    }
+
+    /// A random SPD weight.
+    fn random_weight(rng: &mut StdRng) -> Matrix3<f64> {
+        let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+        a * a.transpose() + Matrix3::identity()
+    }
+
+    /// A small graph with unary and relative factors (a loop and a parallel edge) and an anchor.
+    fn mixed_graph(rng: &mut StdRng) -> CayleyGraph {
+        let mut factors = Vec::new();
+        for (i, j) in [(0, 1), (1, 2), (2, 3), (3, 0), (1, 3), (1, 3)] {
+            factors.push(Factor {
+                attach: Attach::Relative(i, j),
+                measurement: random_pose(rng, 2.0),
+                weight: random_weight(rng),
+            });
+        }
+        for k in [1, 2] {
+            factors.push(Factor {
+                attach: Attach::Unary(k),
+                measurement: random_pose(rng, 2.0),
+                weight: random_weight(rng),
+            });
+        }
+        CayleyGraph {
+            num_poses: 4,
+            factors,
+            anchor: Some((2, random_pose(rng, 1.0))),
+        }
+    }
+
+    #[test]
+    fn cayley_residual_is_the_se2_cayley_log_and_its_derivative_is_right() {
+        let mut rng = StdRng::seed_from_u64(4);
+        for _ in 0..100 {
+            let e = random_pose(&mut rng, 3.0);
+            let (r, d) = cayley_residual(&e.translation(), e.theta);
+            let xi = cay_inv_se2(&e).unwrap();
+            assert!((r - xi).norm() < 1e-9 * (1.0 + xi.norm()), "{r} vs {xi}");
+            let h = 1e-6;
+            for a in 0..3 {
+                let mut v = Vector3::new(e.x, e.y, e.theta);
+                v[a] += h;
+                let (rp, _) = cayley_residual(&Vector2::new(v[0], v[1]), v[2]);
+                v[a] -= 2.0 * h;
+                let (rm, _) = cayley_residual(&Vector2::new(v[0], v[1]), v[2]);
+                let fd = (rp - rm) / (2.0 * h);
+                assert!((fd - d.column(a)).norm() < 1e-6 * (1.0 + fd.norm()));
+            }
+        }
+    }
+
+    #[test]
+    fn factor_jacobians_match_finite_differences() {
+        let mut rng = StdRng::seed_from_u64(5);
+        let g = mixed_graph(&mut rng);
+        let poses: Vec<Pose2> = (0..4).map(|_| random_pose(&mut rng, 2.0)).collect();
+        for f in &g.factors {
+            let (r0, dj, di) = residual(f, &poses);
+            let (j, i) = match f.attach {
+                Attach::Unary(k) => (k, None),
+                Attach::Relative(i, j) => (j, Some(i)),
+            };
+            for (k, jac) in [(Some(j), Some(dj)), (i, di)] {
+                let (Some(k), Some(jac)) = (k, jac) else {
+                    continue;
+                };
+                for a in 0..3 {
+                    let h = 1e-6;
+                    let mut p = poses.clone();
+                    let bump = |p: &mut Pose2, s: f64| match a {
+                        0 => p.x += s,
+                        1 => p.y += s,
+                        _ => p.theta += s,
+                    };
+                    bump(&mut p[k], h);
+                    let (rp, _, _) = residual(f, &p);
+                    bump(&mut p[k], -2.0 * h);
+                    let (rm, _, _) = residual(f, &p);
+                    let fd = (rp - rm) / (2.0 * h);
+                    assert!(
+                        (fd - jac.column(a)).norm() < 1e-5 * (1.0 + fd.norm()),
+                        "{:?} pose {k} coord {a}: {fd} vs {}",
+                        f.attach,
+                        jac.column(a)
+                    );
+                }
+            }
+            // The residual is the g2o-side Cayley log.
+            let e = match f.attach {
+                Attach::Unary(k) => f.measurement.inverse().compose(&poses[k]),
+                Attach::Relative(i, j) => f.measurement.inverse().compose(&poses[i].between(&poses[j])),
+            };
+            assert!((r0 - cay_inv_se2(&e).unwrap()).norm() < 1e-9 * (1.0 + r0.norm()));
+        }
+    }
+
+    #[test]
+    fn every_constraint_family_holds_at_the_lifted_vector_of_any_poses() {
+        let mut rng = StdRng::seed_from_u64(6);
+        let g = mixed_graph(&mut rng);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..30 {
+            let mut poses: Vec<Pose2> = (0..4).map(|_| random_pose(&mut rng, 3.0)).collect();
+            poses[2] = g.anchor.unwrap().1;
+            let Some(x) = g.lift(&poses) else { continue };
+            let norm2: f64 = x.iter().map(|v| v * v).sum();
+            for (family, (terms, rhs)) in g.constraints(Redundant::ALL) {
+                let lhs: f64 = terms.iter().map(|&(a, b, c)| c * x[a] * x[b]).sum();
+                assert!(
+                    (lhs - rhs).abs() < 1e-9 * (1.0 + norm2),
+                    "{family}: {lhs} vs {rhs}"
+                );
+                seen.insert(family);
+            }
+            // The lifted residuals carry the same cost.
+            let lifted: f64 = g
+                .factors
+                .iter()
+                .enumerate()
+                .map(|(f, fac)| {
+                    let b = x.len() - 3 * (g.factors.len() - f);
+                    // Whitened: |eta|^2 = xi^T W xi.
+                    let _ = fac;
+                    x[b] * x[b] + x[b + 1] * x[b + 1] + x[b + 2] * x[b + 2]
+                })
+                .sum();
+            let c = g.cost(&poses);
+            assert!((lifted - c).abs() < 1e-9 * (1.0 + c), "{lifted} vs {c}");
+        }
+        let all = [
+            "homogenizing",
+            "unit-rotation",
+            "rotation",
+            "translation",
+            "redundant-35",
+            "redundant-32",
+            "redundant-44",
+            "redundant-norm",
+        ];
+        assert_eq!(seen, all.into_iter().collect());
+    }
+
+    #[test]
+    fn one_pose_with_unary_factors_is_pose_averaging() {
+        let mut rng = StdRng::seed_from_u64(7);
+        let truth = random_pose(&mut rng, 2.0);
+        let zs: Vec<Pose2> = (0..8)
+            .map(|_| {
+                let xi = Vector3::new(
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                );
+                truth.compose(&crate::pose::cay_se2(&xi))
+            })
+            .collect();
+        let w = 1.0 / 0.01;
+        let g = CayleyGraph {
+            num_poses: 1,
+            factors: zs
+                .iter()
+                .map(|z| Factor {
+                    attach: Attach::Unary(0),
+                    measurement: *z,
+                    weight: Matrix3::identity() * w,
+                })
+                .collect(),
+            anchor: None,
+        };
+        // Pose averaging in the paper's variables: T = X^-1, T~ = z^-1.
+        let pa = PoseAveraging {
+            poses: zs.iter().map(|z| z.inverse()).collect(),
+            w_rho: vec![w; zs.len()],
+            w_phi: vec![w; zs.len()],
+        };
+        for _ in 0..10 {
+            let x = random_pose(&mut rng, 2.0);
+            let (a, b) = (g.cost(&[x]), pa.cost(&x.inverse()));
+            assert!((a - b).abs() < 1e-9 * (1.0 + a), "{a} vs {b}");
+        }
+        let s = g.sdp_solve(Redundant::ALL, &SdpOptions::default()).unwrap();
+        let p = pa.sdp_solve(Redundant::ALL).unwrap();
+        assert!(s.certified && p.log_svr >= 5.0);
+        assert!((s.polished.solution.cost - p.polished.cost).abs() < 1e-8 * p.polished.cost);
+    }
+
+    #[test]
+    fn trajectory_relaxation_is_tight_at_low_noise_and_matches_the_local_optimum() {
+        for seed in 0..5 {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let (g, truth) = trajectory(10, 0.1, &mut rng);
+            let sdp = g.sdp_solve(Redundant::ALL, &SdpOptions::default()).unwrap();
+            let local = g.local_solve(&truth).unwrap();
+            let dmax = sdp
+                .polished
+                .solution
+                .poses
+                .iter()
+                .zip(&local.solution.poses)
+                .map(|(a, b)| {
+                    let d = a.between(b);
+                    d.x.abs().max(d.y.abs()).max(d.theta.abs())
+                })
+                .fold(0.0, f64::max);
+            let draw = sdp
+                .extracted
+                .poses
+                .iter()
+                .zip(&local.solution.poses)
+                .map(|(a, b)| {
+                    let d = a.between(b);
+                    d.x.abs().max(d.y.abs()).max(d.theta.abs())
+                })
+                .fold(0.0, f64::max);
+            println!(
+                "seed {seed}: log SVR {:.2}, gap {:.2e}, SDP {:.9}, local {:.9}, polished-local {dmax:.1e}, raw-local {draw:.1e}, {:.2} s {}",
+                sdp.log_svr,
+                sdp.relative_gap,
+                sdp.sdp_cost,
+                local.solution.cost,
+                sdp.sdp_time_s,
+                sdp.status
+            );
+            assert!(sdp.log_svr >= 5.0 && sdp.certified, "seed {seed}");
+            assert!(dmax < 1e-6, "seed {seed}: {dmax}");
+            assert!((sdp.polished.solution.cost - local.solution.cost).abs() < 1e-9 * local.solution.cost);
+            assert!(local.grad_norm < 1e-6, "{}", local.grad_norm);
+        }
+    }
+
+    #[test]
+    fn bad_graphs_are_errors() {
+        let mut rng = StdRng::seed_from_u64(8);
+        let g = mixed_graph(&mut rng);
+        g.validate().unwrap();
+        let mut h = g.clone();
+        h.factors.retain(|f| matches!(f.attach, Attach::Relative(..)));
+        h.anchor = None;
+        let e = h.validate().unwrap_err().to_string();
+        assert!(e.contains("gauge"), "{e}");
+        let mut h = g.clone();
+        h.num_poses = 5;
+        assert!(h.validate().unwrap_err().to_string().contains("pose 4"));
+        let mut h = g.clone();
+        h.factors[0].weight[(0, 0)] = -5.0;
+        assert!(h.validate().unwrap_err().to_string().contains("factor 0"));
+        let mut h = g.clone();
+        h.factors[1].attach = Attach::Relative(1, 9);
+        assert!(h.validate().is_err());
+        assert!(g.local_solve(&[Pose2::identity()]).is_err());
+    }
+}

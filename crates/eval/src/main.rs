@@ -3,6 +3,7 @@
 //! Every command prints human-readable text first and a one-line JSON summary as its last stdout line;
 //! errors go to stderr with a non-zero exit status.
 
+mod cayley_study;
 mod plots;
 mod report;
 mod table1;
@@ -42,27 +43,9 @@ enum Command {
     Generate(GenerateArgs),
     /// Compact speed table: median solve time per solver and dataset over repeated runs.
     Bench(BenchArgs),
-    /// Tightness study of the Cayley relaxations (so far: planar rotation averaging, paper Fig. 2).
-    CayleyStudy(CayleyStudyArgs),
-}
-
-#[derive(Args)]
-struct CayleyStudyArgs {
-    /// A few trials per noise level (under a minute).
-    #[arg(long)]
-    quick: bool,
-    /// Trials per noise level (default 100, or 10 with --quick).
-    #[arg(long)]
-    trials: Option<usize>,
-    /// Rotations averaged per trial.
-    #[arg(long, default_value_t = 10)]
-    m: usize,
-    /// Seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Output folder.
-    #[arg(long, default_value = "results")]
-    out: PathBuf,
+    /// Cayley-map relaxations: tightness vs noise (rotation and pose averaging, trajectories; paper
+    /// Figs. 2, 5, 6, 9), certification of published subgraphs against PUDQ-RTR, and SDP timing.
+    CayleyStudy(cayley_study::CayleyStudyArgs),
 }
 
 #[derive(Args)]
@@ -267,7 +250,7 @@ fn main() -> ExitCode {
         Command::Table1(a) => table1_cmd(a),
         Command::Generate(a) => generate_cmd(a),
         Command::Bench(a) => bench_cmd(a),
-        Command::CayleyStudy(a) => cayley_study_cmd(a),
+        Command::CayleyStudy(a) => cayley_study::run(a),
     };
     match result {
         Ok(summary) => {
@@ -973,183 +956,3 @@ fn bench_cmd(a: BenchArgs) -> CmdResult {
     Ok(json!({"runs": runs, "data_dir": dir.display().to_string(), "cells": cells}))
 }
 
-fn cayley_study_cmd(a: CayleyStudyArgs) -> CmdResult {
-    use rand::{RngExt, SeedableRng};
-    use rand_distr::Distribution;
-    let start = Instant::now();
-    let trials = a.trials.unwrap_or(if a.quick { 10 } else { 100 });
-    if trials == 0 || a.m == 0 {
-        return Err("--trials and --m must be at least 1".into());
-    }
-    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
-    let csv_path = a.out.join("cayley_rotation_averaging.csv");
-    let mut w =
-        csv::Writer::from_path(&csv_path).map_err(|e| format!("{}: {e}", csv_path.display()))?;
-    w.write_record([
-        "sigma",
-        "trial",
-        "log_svr",
-        "rank1",
-        "sdp_cost",
-        "global_cost",
-        "local_cost",
-        "local_is_global",
-        "det",
-    ])?;
-    let (mut rank1, mut local) = (Vec::new(), Vec::new());
-    println!("{:>6} {:>8} {:>8}", "sigma", "rank-1", "local");
-    for (si, &sigma) in sigmas.iter().enumerate() {
-        let normal = rand_distr::Normal::new(0.0, sigma)?;
-        let (mut n_r1, mut n_loc) = (0, 0);
-        for t in 0..trials {
-            let mut rng =
-                rand::rngs::StdRng::seed_from_u64(a.seed ^ ((si as u64) << 32) ^ t as u64);
-            let truth = rng.random_range(-3.0..3.0);
-            let angles = (0..a.m)
-                .map(|_| pudq::wrap_angle(truth + cayley::cay(normal.sample(&mut rng))))
-                .collect();
-            let p = cayley::RotationAveraging {
-                angles,
-                weights: vec![1.0 / (sigma * sigma); a.m],
-            };
-            let best = p.brute_force(20_000)?;
-            let sdp = p.sdp_solve()?;
-            let loc =
-                p.local_solve(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))?;
-            let is_r1 = sdp.log_svr >= 5.0;
-            let is_glob = loc.cost <= best.cost * (1.0 + 1e-6);
-            n_r1 += usize::from(is_r1);
-            n_loc += usize::from(is_glob);
-            let num = |v: f64| {
-                if v.is_finite() {
-                    v.to_string()
-                } else {
-                    String::new()
-                }
-            };
-            w.write_record([
-                sigma.to_string(),
-                t.to_string(),
-                num(sdp.log_svr),
-                is_r1.to_string(),
-                num(sdp.sdp_cost),
-                num(best.cost),
-                num(loc.cost),
-                is_glob.to_string(),
-                num(sdp.det),
-            ])?;
-        }
-        let (fr, fl) = (n_r1 as f64 / trials as f64, n_loc as f64 / trials as f64);
-        println!("{sigma:>6} {fr:>8.2} {fl:>8.2}");
-        rank1.push((sigma, fr));
-        local.push((sigma, fl));
-    }
-    w.flush()?;
-    let mut figures = plots::cayley_study(&a.out, &rank1, &local)?;
-    // Pose averaging (Figs. 5 and 6): tightness with and without the redundant constraints.
-    let pose_sigmas = [0.05, 0.1, 0.3, 0.5, 1.0];
-    let pose_trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
-    let pcsv = a.out.join("cayley_pose_averaging.csv");
-    let mut pw = csv::Writer::from_path(&pcsv).map_err(|e| format!("{}: {e}", pcsv.display()))?;
-    pw.write_record([
-        "sigma",
-        "trial",
-        "log_svr_redundant",
-        "log_svr_plain",
-        "sdp_cost",
-        "polished_cost",
-        "local_cost",
-        "local_is_global",
-    ])?;
-    let (mut p_all, mut p_none, mut p_local) = (Vec::new(), Vec::new(), Vec::new());
-    println!(
-        "pose averaging: {:>6} {:>10} {:>8} {:>8}",
-        "sigma", "redundant", "plain", "local"
-    );
-    for (si, &sigma) in pose_sigmas.iter().enumerate() {
-        let normal = rand_distr::Normal::new(0.0, sigma)?;
-        let (mut na, mut nn, mut nl) = (0, 0, 0);
-        for t in 0..pose_trials {
-            let mut rng =
-                rand::rngs::StdRng::seed_from_u64(a.seed ^ 0x5eed ^ ((si as u64) << 32) ^ t as u64);
-            let truth = pudq::Pose2::new(
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-3.0..3.0),
-            );
-            let poses = (0..a.m)
-                .map(|_| {
-                    let xi = nalgebra::Vector3::new(
-                        normal.sample(&mut rng),
-                        normal.sample(&mut rng),
-                        normal.sample(&mut rng),
-                    );
-                    let e = cayley::pose::cay_se2(&xi);
-                    e.inverse().compose(&truth)
-                })
-                .collect();
-            let w = 1.0 / (sigma * sigma);
-            let p = cayley::pose::PoseAveraging {
-                poses,
-                w_rho: vec![w; a.m],
-                w_phi: vec![w; a.m],
-            };
-            let all = p.sdp_solve(cayley::pose::Redundant::ALL)?;
-            let none = p.sdp_solve(cayley::pose::Redundant::NONE)?;
-            let start_pose = pudq::Pose2::new(
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.1..3.1),
-            );
-            let loc = p.local_solve(&start_pose)?;
-            let is_glob = all.log_svr >= 5.0 && loc.cost <= all.polished.cost * (1.0 + 1e-6);
-            na += usize::from(all.log_svr >= 5.0);
-            nn += usize::from(none.log_svr >= 5.0);
-            nl += usize::from(is_glob);
-            let num = |v: f64| {
-                if v.is_finite() {
-                    v.to_string()
-                } else {
-                    String::new()
-                }
-            };
-            pw.write_record([
-                sigma.to_string(),
-                t.to_string(),
-                num(all.log_svr),
-                num(none.log_svr),
-                num(all.sdp_cost),
-                num(all.polished.cost),
-                num(loc.cost),
-                is_glob.to_string(),
-            ])?;
-        }
-        let f = |k: usize| k as f64 / pose_trials as f64;
-        println!(
-            "pose averaging: {sigma:>6} {:>10.2} {:>8.2} {:>8.2}",
-            f(na),
-            f(nn),
-            f(nl)
-        );
-        p_all.push((sigma, f(na)));
-        p_none.push((sigma, f(nn)));
-        p_local.push((sigma, f(nl)));
-    }
-    pw.flush()?;
-    figures.extend(plots::cayley_pose_study(&a.out, &p_all, &p_none, &p_local)?);
-    Ok(json!({
-        "pose_csv": pcsv.display().to_string(),
-        "pose_sigma": pose_sigmas,
-        "pose_rank1_redundant": p_all.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "pose_rank1_plain": p_none.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "pose_local_global": p_local.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "csv": csv_path.display().to_string(),
-        "figures": figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-        "trials_per_sigma": trials,
-        "rank1_fraction": rank1.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_global_fraction": local.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "sigma": sigmas,
-        "wall_time_s": start.elapsed().as_secs_f64(),
-    }))
-}

@@ -342,68 +342,26 @@ pub fn fig3(
     })
 }
 
-/// Figure 2 analogue (rotation averaging): fraction of rank-1 SDP solutions and of random-start local
-/// solves reaching the global minimum, vs sigma.
-pub fn cayley_study(out: &Path, rank1: &[(f64, f64)], local: &[(f64, f64)]) -> Res<Vec<PathBuf>> {
-    let series = [
-        Series {
-            name: "SDP rank 1 (log SVR >= 5)".into(),
-            points: rank1.to_vec(),
-            color: COLORS[0],
-        },
-        Series {
-            name: "local solver reaches global minimum".into(),
-            points: local.to_vec(),
-            color: COLORS[2],
-        },
-    ];
-    both!(&out.join("cayley_rotation_averaging"), (800, 520), |area| {
-        line_chart(
-            &area,
-            "Planar rotation averaging (Cayley), 10 rotations",
-            "sigma [rad]",
-            "fraction of trials",
-            &series,
-            true,
-            false,
-        )
-    })
-}
-
-/// Figures 5 and 6 analogue (pose averaging): rank-1 fraction with and without the redundant
-/// constraints, and random-start local solves reaching the global minimum, vs sigma.
-pub fn cayley_pose_study(
+/// A line chart of named series (colors in order), e.g. the Cayley studies' Figs. 2, 5, 6 and 9
+/// analogues (fraction of trials vs sigma) and their timing plot.
+pub fn study_chart(
     out: &Path,
-    all: &[(f64, f64)],
-    none: &[(f64, f64)],
-    local: &[(f64, f64)],
+    stem: &str,
+    labels: (&str, &str, &str),
+    series: Vec<(String, Vec<(f64, f64)>)>,
+    log_y: bool,
 ) -> Res<Vec<PathBuf>> {
-    let series = [
-        Series {
-            name: "SDP rank 1, with redundant constraints".into(),
-            points: all.to_vec(),
-            color: COLORS[0],
-        },
-        Series {
-            name: "SDP rank 1, without".into(),
-            points: none.to_vec(),
-            color: COLORS[1],
-        },
-        Series {
-            name: "local solver reaches global minimum".into(),
-            points: local.to_vec(),
-            color: COLORS[2],
-        },
-    ];
-    both!(&out.join("cayley_pose_averaging"), (800, 520), |area| {
-        line_chart(
-            &area,
-            "Planar pose averaging (Cayley), 10 poses",
-            "sigma",
-            "fraction of trials",
-            &series,
-            true,
-            false,
-        )
+    let series: Vec<Series> = series
+        .into_iter()
+        .enumerate()
+        .map(|(k, (name, points))| Series {
+            name,
+            points,
+            color: COLORS[k % COLORS.len()],
+        })
+        .collect();
+    let (title, xlabel, ylabel) = labels;
+    both!(&out.join(stem), (800, 520), |area| {
+        line_chart(&area, title, xlabel, ylabel, &series, true, log_y)
     })
 }

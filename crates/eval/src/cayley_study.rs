@@ -1,0 +1,722 @@
+//! `pgo cayley-study`: tightness, ablation, certification and timing of the planar Cayley-map
+//! relaxations (`crates/cayley`), the shapes of the second paper's Figs. 2, 5, 6 and 9, plus the
+//! certification of small induced subgraphs of the published Table I data against PUDQ-RTR.
+//!
+//! Every part writes its CSV row by row (flushed), so an interrupted study keeps what it finished.
+
+use crate::plots;
+use cayley::SdpOptions;
+use cayley::graph::{CayleyGraph, GraphSdpSolution, trajectory};
+use cayley::pose::Redundant;
+use clap::Args;
+use posegraph::{PoseGraph, ReadOptions};
+use pudq::Pose2;
+use rand::{RngExt, SeedableRng};
+use rand::rngs::StdRng;
+use rand_distr::Distribution;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+/// The study's parts, in order.
+const PARTS: [&str; 5] = ["rotation", "pose", "trajectory", "subgraphs", "timing"];
+
+#[derive(Args)]
+pub struct CayleyStudyArgs {
+    /// A few trials per noise level and small sizes only (under a minute).
+    #[arg(long)]
+    quick: bool,
+    /// Trials per noise level (default: 100 for rotation averaging, 20 for pose averaging and
+    /// trajectories; 10, 3 and 3 with --quick).
+    #[arg(long)]
+    trials: Option<usize>,
+    /// Rotations or poses averaged per trial.
+    #[arg(long, default_value_t = 10)]
+    m: usize,
+    /// Poses of the synthetic trajectory (paper Fig. 9: 20).
+    #[arg(long, default_value_t = 20)]
+    k: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Parts to run, comma-separated: rotation, pose, trajectory, subgraphs, timing.
+    #[arg(long, value_delimiter = ',', default_values_t = PARTS.map(String::from))]
+    parts: Vec<String>,
+    /// Folder with the published Table I files (default: ../shared/datasets/planar_pgo or
+    /// $PGO_PUBLISHED_DATA), for the subgraph and timing parts.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Induced-subgraph sizes (first N vertices) to certify (default 10,20,30,50; --quick 10,20).
+    #[arg(long, value_delimiter = ',')]
+    sizes: Option<Vec<usize>>,
+    /// Published files (stems) whose subgraphs are certified (default: all 15; --quick the three
+    /// `_1` files).
+    #[arg(long, value_delimiter = ',')]
+    files: Option<Vec<String>>,
+    /// File (stem) whose subgraphs are timed.
+    #[arg(long, default_value = "M3500_1")]
+    timing_file: String,
+    /// Timing: stop growing N once one SDP solve takes longer than this (seconds; --quick 10).
+    #[arg(long, default_value_t = 120.0)]
+    timing_limit: f64,
+    /// Output folder.
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+}
+
+fn num(v: f64) -> String {
+    if v.is_finite() { v.to_string() } else { String::new() }
+}
+
+fn writer(path: &Path) -> Res<csv::Writer<std::fs::File>> {
+    csv::Writer::from_path(path).map_err(|e| format!("{}: {e}", path.display()).into())
+}
+
+/// Runs the study; returns the JSON summary.
+pub fn run(a: CayleyStudyArgs) -> Res<Value> {
+    let start = Instant::now();
+    if let Some(p) = a.parts.iter().find(|p| !PARTS.contains(&p.as_str())) {
+        return Err(format!("--parts: unknown part `{p}` (expected {})", PARTS.join(", ")).into());
+    }
+    if a.trials == Some(0) || a.m == 0 || a.k < 2 {
+        return Err("--trials and --m must be at least 1 and --k at least 2".into());
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let has = |p: &str| a.parts.iter().any(|q| q == p);
+    let mut summary = serde_json::Map::new();
+    let mut figures: Vec<PathBuf> = Vec::new();
+    if has("rotation") {
+        summary.insert("rotation".into(), rotation_averaging(&a, &mut figures)?);
+    }
+    if has("pose") {
+        summary.insert("pose".into(), pose_averaging(&a, &mut figures)?);
+    }
+    if has("trajectory") {
+        summary.insert("trajectory".into(), trajectories(&a, &mut figures)?);
+    }
+    if has("subgraphs") || has("timing") {
+        let dir = a
+            .data_dir
+            .clone()
+            .or_else(posegraph::published_data_dir)
+            .ok_or("no published data: pass --data-dir (the folder with M3500_1.g2o etc.)")?;
+        if has("subgraphs") {
+            summary.insert("subgraphs".into(), subgraphs(&a, &dir)?);
+        }
+        if has("timing") {
+            summary.insert("timing".into(), timing(&a, &dir, &mut figures)?);
+        }
+    }
+    summary.insert(
+        "figures".into(),
+        json!(figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>()),
+    );
+    summary.insert("wall_time_s".into(), json!(start.elapsed().as_secs_f64()));
+    Ok(Value::Object(summary))
+}
+
+/// Fig. 2 analogue: planar rotation averaging.
+fn rotation_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    let trials = a.trials.unwrap_or(if a.quick { 10 } else { 100 });
+    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
+    let csv_path = a.out.join("cayley_rotation_averaging.csv");
+    let mut w = writer(&csv_path)?;
+    w.write_record([
+        "sigma",
+        "trial",
+        "log_svr",
+        "rank1",
+        "sdp_cost",
+        "global_cost",
+        "local_cost",
+        "local_is_global",
+        "det",
+    ])?;
+    let (mut rank1, mut local) = (Vec::new(), Vec::new());
+    println!("rotation averaging: {:>6} {:>8} {:>8}", "sigma", "rank-1", "local");
+    for (si, &sigma) in sigmas.iter().enumerate() {
+        let normal = rand_distr::Normal::new(0.0, sigma)?;
+        let (mut n_r1, mut n_loc) = (0, 0);
+        for t in 0..trials {
+            let mut rng = StdRng::seed_from_u64(a.seed ^ ((si as u64) << 32) ^ t as u64);
+            let truth = rng.random_range(-3.0..3.0);
+            let angles = (0..a.m)
+                .map(|_| pudq::wrap_angle(truth + cayley::cay(normal.sample(&mut rng))))
+                .collect();
+            let p = cayley::RotationAveraging {
+                angles,
+                weights: vec![1.0 / (sigma * sigma); a.m],
+            };
+            let best = p.brute_force(20_000)?;
+            let sdp = p.sdp_solve()?;
+            let loc =
+                p.local_solve(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))?;
+            let is_r1 = sdp.log_svr >= 5.0;
+            let is_glob = loc.cost <= best.cost * (1.0 + 1e-6);
+            n_r1 += usize::from(is_r1);
+            n_loc += usize::from(is_glob);
+            w.write_record([
+                sigma.to_string(),
+                t.to_string(),
+                num(sdp.log_svr),
+                is_r1.to_string(),
+                num(sdp.sdp_cost),
+                num(best.cost),
+                num(loc.cost),
+                is_glob.to_string(),
+                num(sdp.det),
+            ])?;
+        }
+        w.flush()?;
+        let (fr, fl) = (n_r1 as f64 / trials as f64, n_loc as f64 / trials as f64);
+        println!("rotation averaging: {sigma:>6} {fr:>8.2} {fl:>8.2}");
+        rank1.push((sigma, fr));
+        local.push((sigma, fl));
+    }
+    figures.extend(plots::study_chart(
+        &a.out,
+        "cayley_rotation_averaging",
+        (
+            &format!("Planar rotation averaging (Cayley), {} rotations", a.m),
+            "sigma [rad]",
+            "fraction of trials",
+        ),
+        vec![
+            ("SDP rank 1 (log SVR >= 5)".into(), rank1.clone()),
+            ("local solver reaches global minimum".into(), local.clone()),
+        ],
+        false,
+    )?);
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "trials_per_sigma": trials,
+        "sigma": sigmas,
+        "rank1_fraction": rank1.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_global_fraction": local.iter().map(|p| p.1).collect::<Vec<_>>(),
+    }))
+}
+
+/// Figs. 5 and 6 analogue: planar pose averaging with and without the redundant constraints.
+fn pose_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    let sigmas = [0.05, 0.1, 0.3, 0.5, 1.0];
+    let trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
+    let csv_path = a.out.join("cayley_pose_averaging.csv");
+    let mut w = writer(&csv_path)?;
+    w.write_record([
+        "sigma",
+        "trial",
+        "log_svr_redundant",
+        "log_svr_plain",
+        "sdp_cost",
+        "polished_cost",
+        "local_cost",
+        "local_is_global",
+    ])?;
+    let (mut p_all, mut p_none, mut p_local) = (Vec::new(), Vec::new(), Vec::new());
+    println!(
+        "pose averaging: {:>6} {:>10} {:>8} {:>8}",
+        "sigma", "redundant", "plain", "local"
+    );
+    for (si, &sigma) in sigmas.iter().enumerate() {
+        let normal = rand_distr::Normal::new(0.0, sigma)?;
+        let (mut na, mut nn, mut nl) = (0, 0, 0);
+        for t in 0..trials {
+            let mut rng = StdRng::seed_from_u64(a.seed ^ 0x5eed ^ ((si as u64) << 32) ^ t as u64);
+            let truth = random_pose(&mut rng, 2.0);
+            let poses = (0..a.m)
+                .map(|_| {
+                    let xi = nalgebra::Vector3::new(
+                        normal.sample(&mut rng),
+                        normal.sample(&mut rng),
+                        normal.sample(&mut rng),
+                    );
+                    cayley::pose::cay_se2(&xi).inverse().compose(&truth)
+                })
+                .collect();
+            let wt = 1.0 / (sigma * sigma);
+            let p = cayley::pose::PoseAveraging {
+                poses,
+                w_rho: vec![wt; a.m],
+                w_phi: vec![wt; a.m],
+            };
+            let all = p.sdp_solve(Redundant::ALL)?;
+            let none = p.sdp_solve(Redundant::NONE)?;
+            let loc = p.local_solve(&random_pose(&mut rng, 3.0))?;
+            let is_glob = all.log_svr >= 5.0 && loc.cost <= all.polished.cost * (1.0 + 1e-6);
+            na += usize::from(all.log_svr >= 5.0);
+            nn += usize::from(none.log_svr >= 5.0);
+            nl += usize::from(is_glob);
+            w.write_record([
+                sigma.to_string(),
+                t.to_string(),
+                num(all.log_svr),
+                num(none.log_svr),
+                num(all.sdp_cost),
+                num(all.polished.cost),
+                num(loc.cost),
+                is_glob.to_string(),
+            ])?;
+        }
+        w.flush()?;
+        let f = |k: usize| k as f64 / trials as f64;
+        println!(
+            "pose averaging: {sigma:>6} {:>10.2} {:>8.2} {:>8.2}",
+            f(na),
+            f(nn),
+            f(nl)
+        );
+        p_all.push((sigma, f(na)));
+        p_none.push((sigma, f(nn)));
+        p_local.push((sigma, f(nl)));
+    }
+    figures.extend(plots::study_chart(
+        &a.out,
+        "cayley_pose_averaging",
+        (
+            &format!("Planar pose averaging (Cayley), {} poses", a.m),
+            "sigma",
+            "fraction of trials",
+        ),
+        vec![
+            ("SDP rank 1, with redundant constraints".into(), p_all.clone()),
+            ("SDP rank 1, without".into(), p_none.clone()),
+            ("local solver reaches global minimum".into(), p_local.clone()),
+        ],
+        false,
+    )?);
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "trials_per_sigma": trials,
+        "sigma": sigmas,
+        "rank1_redundant": p_all.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "rank1_plain": p_none.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_global": p_local.iter().map(|p| p.1).collect::<Vec<_>>(),
+    }))
+}
+
+fn random_pose(rng: &mut StdRng, scale: f64) -> Pose2 {
+    Pose2::new(
+        rng.random_range(-scale..scale),
+        rng.random_range(-scale..scale),
+        rng.random_range(-3.1..3.1),
+    )
+}
+
+/// Fig. 9 analogue: discrete-time trajectory estimation (`k` poses, unary and odometry
+/// measurements), tightness with the redundant constraints and without (ablation), and how often a
+/// randomly initialized local solver converges at all and reaches the global minimum.
+fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0];
+    let trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
+    let csv_path = a.out.join("cayley_trajectory.csv");
+    let mut w = writer(&csv_path)?;
+    w.write_record([
+        "sigma",
+        "trial",
+        "poses",
+        "log_svr_redundant",
+        "log_svr_plain",
+        "certified",
+        "relative_gap",
+        "sdp_cost",
+        "global_cost",
+        "local_cost",
+        "local_converged",
+        "local_is_global",
+        "sdp_time_s",
+        "local_time_s",
+    ])?;
+    let mut frac: [Vec<(f64, f64)>; 4] = Default::default();
+    let (mut sdp_times, mut local_times) = (Vec::new(), Vec::new());
+    println!(
+        "trajectory (K = {}): {:>6} {:>10} {:>8} {:>10} {:>8}",
+        a.k, "sigma", "redundant", "plain", "converged", "global"
+    );
+    for (si, &sigma) in sigmas.iter().enumerate() {
+        let mut count = [0usize; 4];
+        for t in 0..trials {
+            let mut rng = StdRng::seed_from_u64(a.seed ^ 0x7a1 ^ ((si as u64) << 32) ^ t as u64);
+            let (g, truth) = trajectory(a.k, sigma, &mut rng);
+            let all = g.sdp_solve(Redundant::ALL, &SdpOptions::default())?;
+            let none = g.sdp_solve(Redundant::NONE, &SdpOptions::default())?;
+            // Random start: uniform headings, positions within the trajectory's extent.
+            let extent = truth.iter().map(|p| p.x.abs().max(p.y.abs())).fold(1.0, f64::max);
+            let init: Vec<Pose2> = (0..a.k).map(|_| random_pose(&mut rng, extent)).collect();
+            let loc = g.local_solve(&init)?;
+            let global = all.polished.solution.cost.min(loc.solution.cost);
+            let converged = loc.grad_norm <= 1e-6 * (1.0 + loc.solution.cost);
+            let is_glob = loc.solution.cost <= global * (1.0 + 1e-6);
+            let flags = [all.log_svr >= 5.0, none.log_svr >= 5.0, converged, is_glob];
+            for (c, f) in count.iter_mut().zip(flags) {
+                *c += usize::from(f);
+            }
+            sdp_times.push(all.sdp_time_s);
+            local_times.push(loc.time_s);
+            w.write_record([
+                sigma.to_string(),
+                t.to_string(),
+                a.k.to_string(),
+                num(all.log_svr),
+                num(none.log_svr),
+                all.certified.to_string(),
+                num(all.relative_gap),
+                num(all.sdp_cost),
+                num(global),
+                num(loc.solution.cost),
+                converged.to_string(),
+                is_glob.to_string(),
+                num(all.sdp_time_s),
+                num(loc.time_s),
+            ])?;
+        }
+        w.flush()?;
+        let f = |k: usize| k as f64 / trials as f64;
+        println!(
+            "trajectory (K = {}): {sigma:>6} {:>10.2} {:>8.2} {:>10.2} {:>8.2}",
+            a.k,
+            f(count[0]),
+            f(count[1]),
+            f(count[2]),
+            f(count[3])
+        );
+        for (s, c) in frac.iter_mut().zip(count) {
+            s.push((sigma, f(c)));
+        }
+    }
+    let names = [
+        "SDP rank 1, with redundant constraints",
+        "SDP rank 1, without",
+        "local solver converges",
+        "local solver reaches global minimum",
+    ];
+    figures.extend(plots::study_chart(
+        &a.out,
+        "cayley_trajectory",
+        (
+            &format!("Planar trajectory estimation (Cayley), K = {}", a.k),
+            "sigma",
+            "fraction of trials",
+        ),
+        names
+            .iter()
+            .zip(&frac)
+            .map(|(n, s)| (n.to_string(), s.clone()))
+            .collect(),
+        false,
+    )?);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "poses": a.k,
+        "trials_per_sigma": trials,
+        "sigma": sigmas,
+        "rank1_redundant": frac[0].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "rank1_plain": frac[1].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_converged": frac[2].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_global": frac[3].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "mean_sdp_time_s": mean(&sdp_times),
+        "mean_local_time_s": mean(&local_times),
+    }))
+}
+
+/// One certified induced subgraph, compared with PUDQ-RTR.
+pub struct SubgraphResult {
+    /// Edges of the subgraph.
+    pub edges: usize,
+    /// The SDP with all redundant constraints, anchored at PUDQ-RTR's anchor pose.
+    pub sdp: GraphSdpSolution,
+    /// PUDQ-RTR's objective (chordal init, paper settings) at its estimate and at the Cayley
+    /// global minimum.
+    pub pudq_cost: (f64, f64),
+    /// The Cayley objective at PUDQ-RTR's estimate.
+    pub cayley_cost_at_pudq: f64,
+    /// The Cayley local minimum reached from PUDQ-RTR's estimate.
+    pub cayley_local_from_pudq: f64,
+    /// RPE-L (eq. 31 of the PUDQ paper) against the ground truth: PUDQ-RTR, Cayley global.
+    pub rpe: (f64, f64),
+    /// RPE-L between the two estimates.
+    pub rpe_between: f64,
+    /// PUDQ-RTR's wall time.
+    pub pudq_time_s: f64,
+}
+
+/// Certifies the Cayley global minimum of the first `n` vertices of `graph` and compares it with
+/// PUDQ-RTR on the same subgraph.
+pub fn certify_subgraph(
+    graph: &PoseGraph,
+    truth: &PoseGraph,
+    n: usize,
+    options: &SdpOptions,
+) -> Res<SubgraphResult> {
+    let sub = graph.induced_subgraph(n);
+    sub.check_solvable(&format!("first {n} vertices"))?;
+    let map = sub.match_vertices(truth)?;
+    let truth_poses: Vec<Pose2> = map.iter().map(|&k| truth.vertices[k].pose).collect();
+    let init = posegraph::chordal_initialization(&sub)?;
+    let settings = pudq_pgo::PgoSettings::default();
+    let pudq = pudq_pgo::solve(&sub, &init, &settings, &mut rtr::Silent)?;
+    let cg = CayleyGraph::from_pose_graph(&sub, pudq.poses[sub.anchor()]);
+    let sdp = cg.sdp_solve(Redundant::ALL, options)?;
+    let global = &sdp.polished.solution.poses;
+    let mut problem = pudq_pgo::PudqPgo::new(
+        &sub,
+        settings.information,
+        pudq_pgo::Preconditioner::None,
+    )?;
+    let as_pudq = |p: &[Pose2]| p.iter().map(pudq::Pudq::from_pose).collect::<Vec<_>>();
+    let pudq_at_global = rtr::Problem::cost(&mut problem, &as_pudq(global));
+    let rpe = |e: &[Pose2], t: &[Pose2]| posegraph::metrics::evaluate(&sub, e, t).rpe_l;
+    Ok(SubgraphResult {
+        edges: sub.num_edges(),
+        pudq_cost: (pudq.report.cost, pudq_at_global),
+        cayley_cost_at_pudq: cg.cost(&pudq.poses),
+        cayley_local_from_pudq: cg.local_solve(&pudq.poses)?.solution.cost,
+        rpe: (rpe(&pudq.poses, &truth_poses), rpe(global, &truth_poses)),
+        rpe_between: rpe(global, &pudq.poses),
+        pudq_time_s: pudq.time_s,
+        sdp,
+    })
+}
+
+fn read(dir: &Path, stem: &str) -> Res<PoseGraph> {
+    Ok(posegraph::read_g2o(
+        dir.join(format!("{stem}.g2o")),
+        &ReadOptions::default(),
+    )?)
+}
+
+/// The dataset name of a published trial stem (`M3500_3` -> `M3500`).
+fn dataset_of(stem: &str) -> &str {
+    stem.rsplit_once('_').map_or(stem, |(d, _)| d)
+}
+
+/// Item 4 of the issue: certified Cayley optima of small published subgraphs vs PUDQ-RTR.
+fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
+    let files: Vec<String> = match &a.files {
+        Some(f) => f.clone(),
+        None => ["Grid1000", "M3500", "city10000"]
+            .iter()
+            .flat_map(|d| {
+                let trials: &[usize] = if a.quick { &[1] } else { &[1, 2, 3, 4, 5] };
+                trials.iter().map(move |t| format!("{d}_{t}"))
+            })
+            .collect(),
+    };
+    let sizes = a
+        .sizes
+        .clone()
+        .unwrap_or(if a.quick { vec![10, 20] } else { vec![10, 20, 30, 50] });
+    let csv_path = a.out.join("cayley_subgraphs.csv");
+    let mut w = writer(&csv_path)?;
+    w.write_record([
+        "file",
+        "n",
+        "edges",
+        "loops",
+        "lifted_size",
+        "constraints",
+        "status",
+        "log_svr",
+        "certified",
+        "relative_gap",
+        "sdp_cost",
+        "cayley_global_cost",
+        "cayley_cost_at_pudq",
+        "cayley_local_from_pudq",
+        "pudq_cost",
+        "pudq_cost_at_cayley_global",
+        "rpe_l_pudq",
+        "rpe_l_cayley",
+        "rpe_l_between",
+        "sdp_time_s",
+        "pudq_time_s",
+    ])?;
+    println!(
+        "subgraphs: {:>12} {:>4} {:>4} {:>7} {:>9} {:>10} {:>10} {:>9} {:>7}",
+        "file", "N", "M", "log SVR", "certified", "RPE PUDQ", "RPE Cayley", "between", "SDP s"
+    );
+    let (mut done, mut certified) = (0usize, 0usize);
+    let mut truths: std::collections::BTreeMap<String, PoseGraph> = Default::default();
+    for f in &files {
+        let graph = read(dir, f)?;
+        let d = dataset_of(f).to_string();
+        if !truths.contains_key(&d) {
+            truths.insert(d.clone(), read(dir, &format!("{d}_ground_truth"))?);
+        }
+        for &n in &sizes {
+            let r = certify_subgraph(&graph, &truths[&d], n, &SdpOptions::default())
+                .map_err(|e| format!("{f}, first {n} vertices: {e}"))?;
+            let s = &r.sdp;
+            done += 1;
+            certified += usize::from(s.certified);
+            println!(
+                "subgraphs: {f:>12} {n:>4} {:>4} {:>7.2} {:>9} {:>10.3e} {:>10.3e} {:>9.1e} {:>7.2}",
+                r.edges, s.log_svr, s.certified, r.rpe.0, r.rpe.1, r.rpe_between, s.sdp_time_s
+            );
+            w.write_record([
+                f.clone(),
+                n.to_string(),
+                r.edges.to_string(),
+                (r.edges + 1 - n.min(graph.num_vertices())).to_string(),
+                s.lifted_size.to_string(),
+                s.num_constraints.to_string(),
+                s.status.clone(),
+                num(s.log_svr),
+                s.certified.to_string(),
+                num(s.relative_gap),
+                num(s.sdp_cost),
+                num(s.polished.solution.cost),
+                num(r.cayley_cost_at_pudq),
+                num(r.cayley_local_from_pudq),
+                num(r.pudq_cost.0),
+                num(r.pudq_cost.1),
+                num(r.rpe.0),
+                num(r.rpe.1),
+                num(r.rpe_between),
+                num(s.sdp_time_s),
+                num(r.pudq_time_s),
+            ])?;
+            w.flush()?;
+        }
+    }
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "files": files,
+        "sizes": sizes,
+        "solved": done,
+        "certified": certified,
+    }))
+}
+
+/// Side of the lifted matrix above which the dense (undecomposed) cone is not attempted: clarabel's
+/// KKT system holds a dense block of `(n (n + 1) / 2)^2` entries for it (8 GB at side 190).
+const DENSE_LIMIT: usize = 160;
+
+/// SDP time vs subgraph size, with and without chordal decomposition, up to where clarabel stops
+/// being practical (the first solve over `--timing-limit`, or a failure).
+fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    let graph = read(dir, &a.timing_file)?;
+    let limit = if a.quick { a.timing_limit.min(10.0) } else { a.timing_limit };
+    let sizes: Vec<usize> = [10, 20, 30, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600]
+        .into_iter()
+        .filter(|&n| n <= graph.num_vertices())
+        .collect();
+    let csv_path = a.out.join("cayley_timing.csv");
+    let mut w = writer(&csv_path)?;
+    w.write_record([
+        "file",
+        "n",
+        "edges",
+        "lifted_size",
+        "constraints",
+        "chordal",
+        "status",
+        "log_svr",
+        "certified",
+        "sdp_iterations",
+        "sdp_time_s",
+        "local_time_s",
+    ])?;
+    println!(
+        "timing ({}): {:>5} {:>5} {:>7} {:>8} {:>8} {:>10} {:>9}",
+        a.timing_file, "N", "M", "lifted", "chordal", "log SVR", "status", "time s"
+    );
+    let mut series: [Vec<(f64, f64)>; 3] = Default::default();
+    let mut stopped_at: Option<(usize, String)> = None;
+    let mut dense_on = true;
+    for &n in &sizes {
+        let sub = graph.induced_subgraph(n);
+        if sub.check_solvable("subgraph").is_err() {
+            continue;
+        }
+        let init = posegraph::chordal_initialization(&sub)?;
+        let cg = CayleyGraph::from_pose_graph(&sub, init[sub.anchor()]);
+        let mut over = false;
+        for chordal in [true, false] {
+            if !chordal && (!dense_on || cg.lifted_size() > DENSE_LIMIT) {
+                continue;
+            }
+            let opts = SdpOptions {
+                chordal,
+                time_limit: Some(limit),
+            };
+            let (status, svr, cert, iters, secs, lsecs) = match cg.sdp_solve(Redundant::ALL, &opts)
+            {
+                Ok(s) => (
+                    s.status.clone(),
+                    s.log_svr,
+                    s.certified,
+                    s.sdp_iterations,
+                    s.sdp_time_s,
+                    s.polished.time_s,
+                ),
+                Err(e) => (format!("error: {e}"), f64::NAN, false, 0, f64::NAN, f64::NAN),
+            };
+            println!(
+                "timing ({}): {n:>5} {:>5} {:>7} {:>8} {svr:>8.2} {status:>10} {secs:>9.2}",
+                a.timing_file,
+                sub.num_edges(),
+                cg.lifted_size(),
+                chordal
+            );
+            w.write_record([
+                a.timing_file.clone(),
+                n.to_string(),
+                sub.num_edges().to_string(),
+                cg.lifted_size().to_string(),
+                chordal.to_string(),
+                status.clone(),
+                num(svr),
+                cert.to_string(),
+                iters.to_string(),
+                num(secs),
+                num(lsecs),
+            ])?;
+            w.flush()?;
+            let ok = secs.is_finite() && secs <= limit && status == "Solved";
+            if secs.is_finite() {
+                series[usize::from(!chordal)].push((n as f64, secs));
+                if chordal {
+                    series[2].push((n as f64, lsecs.max(1e-6)));
+                }
+            }
+            if !ok {
+                if chordal {
+                    over = true;
+                    stopped_at = Some((n, status));
+                } else {
+                    dense_on = false;
+                }
+            }
+        }
+        if over {
+            break;
+        }
+    }
+    figures.extend(plots::study_chart(
+        &a.out,
+        "cayley_timing",
+        (
+            &format!("Cayley pose-graph SDP on clarabel: {} subgraphs", a.timing_file),
+            "poses N",
+            "seconds",
+        ),
+        vec![
+            ("SDP, chordal decomposition".into(), series[0].clone()),
+            ("SDP, one dense cone".into(), series[1].clone()),
+            ("local solver (polish)".into(), series[2].clone()),
+        ],
+        true,
+    )?);
+    Ok(json!({
+        "csv": csv_path.display().to_string(),
+        "file": a.timing_file,
+        "limit_s": limit,
+        "chordal": series[0],
+        "dense": series[1],
+        "stopped_at_n": stopped_at.as_ref().map(|s| s.0),
+        "stopped_status": stopped_at.map(|s| s.1),
+    }))
+}
