@@ -263,7 +263,11 @@ impl CayleyGraph {
                     let (a, b) = (root(&mut parent, i), root(&mut parent, j));
                     parent[a] = b;
                 }
-                _ => return bad(format!("factor {f}: pose index out of range or a self-loop")),
+                _ => {
+                    return bad(format!(
+                        "factor {f}: pose index out of range or a self-loop"
+                    ));
+                }
             }
         }
         if let Some((a, p)) = self.anchor {
@@ -355,13 +359,19 @@ impl CayleyGraph {
         let mut rows: Vec<(&'static str, Row)> = vec![("homogenizing", (vec![(0, 0, 1.0)], 1.0))];
         for k in 0..self.num_poses {
             if let Some(b) = self.pose_base(k) {
-                rows.push(("unit-rotation", (vec![(b, b, 1.0), (b + 1, b + 1, 1.0)], 1.0)));
+                rows.push((
+                    "unit-rotation",
+                    (vec![(b, b, 1.0), (b + 1, b + 1, 1.0)], 1.0),
+                ));
             }
         }
         for (f, fac) in self.factors.iter().enumerate() {
             let fb = self.factor_base(f);
             // xi = L^-T eta (whitened residual variables).
-            let m = self.whitening(f).try_inverse().unwrap_or_else(Matrix3::identity);
+            let m = self
+                .whitening(f)
+                .try_inverse()
+                .unwrap_or_else(Matrix3::identity);
             let xi_row = |c: usize| -> Lin { (c..3).map(|k| (fb + k, m[(c, k)])).collect() };
             let rho: [Lin; 2] = [xi_row(0), xi_row(1)];
             let phi: Lin = xi_row(2);
@@ -420,7 +430,11 @@ impl CayleyGraph {
                         Some(pi) => {
                             let ci = pick(&pi.u);
                             let ctr = ct.transpose() * Vector2::new(tt.x, tt.y);
-                            q.dot(&ci, &vec_add(&pi.r, &[constant(ctr[0]), constant(ctr[1])]), 1.0);
+                            q.dot(
+                                &ci,
+                                &vec_add(&pi.r, &[constant(ctr[0]), constant(ctr[1])]),
+                                1.0,
+                            );
                             "redundant-44"
                         }
                     };
@@ -611,7 +625,10 @@ pub fn cayley_residual(t: &Vector2<f64>, theta: f64) -> (Vector3<f64>, Matrix3<f
 
 /// A factor's residual (the g2o-side `cay^-1(z^-1 X_i^-1 X_j)` or `cay^-1(z^-1 X_k)`) and its
 /// Jacobians with respect to `(x, y, theta)` of the measured pose (`X_j` or `X_k`) and of `X_i`.
-pub(crate) fn residual(f: &Factor, poses: &[Pose2]) -> (Vector3<f64>, Matrix3<f64>, Option<Matrix3<f64>>) {
+pub(crate) fn residual(
+    f: &Factor,
+    poses: &[Pose2],
+) -> (Vector3<f64>, Matrix3<f64>, Option<Matrix3<f64>>) {
     let z = &f.measurement;
     let rzt = z.rotation().transpose();
     let block = |m: Matrix2<f64>, th: f64| {

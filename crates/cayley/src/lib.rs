@@ -264,8 +264,9 @@ pub type Row = (Vec<(usize, usize, f64)>, f64);
 /// Options of [`shor_with`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct SdpOptions {
-    /// Let clarabel split the PSD cone along a chordal extension of the data's sparsity pattern.
-    /// Default `true`; `false` keeps one dense cone of side `n` (for timing comparisons).
+    /// Solve the dual form and let clarabel split its PSD cone along a chordal extension of the
+    /// data's sparsity pattern. Default `true`; `false` solves the textbook primal form with one
+    /// dense cone of side `n` (for timing comparisons).
     pub chordal: bool,
     /// clarabel's iteration-loop time limit in seconds (its setup is not covered). Default `None`.
     pub time_limit: Option<f64>,
@@ -335,36 +336,31 @@ pub fn shor_with(
     let start = std::time::Instant::now();
     let nv = n * (n + 1) / 2;
     let in_range = |&(a, c, v): &(usize, usize, f64)| a < n && c < n && v.is_finite();
-    if !rows.iter().all(|(t, b)| t.iter().all(in_range) && b.is_finite())
+    if !rows
+        .iter()
+        .all(|(t, b)| t.iter().all(in_range) && b.is_finite())
         || !cost.iter().all(in_range)
     {
         return Err(CayleyError::Invalid(format!(
             "SDP data must be finite and index a lifted matrix of side {n}"
         )));
     }
-    let (mut ii, mut jj, mut vv) = (Vec::new(), Vec::new(), Vec::new());
-    let mut y_cost = vec![0.0; rows.len()];
-    for (col, (terms, rhs)) in rows.iter().enumerate() {
+    // Constraint coefficients on svec(X): (constraint, svec index, value).
+    let mut coefs: Vec<(usize, usize, f64)> = Vec::new();
+    for (row, (terms, _)) in rows.iter().enumerate() {
         // Merge terms on the same entry (e.g. several constants on X_00).
         let mut merged: std::collections::BTreeMap<usize, f64> = Default::default();
         for &(a, c, v) in terms {
             *merged.entry(svec_index(a, c)).or_insert(0.0) += v * svec_coef(a, c);
         }
-        for (k, v) in merged {
-            if v != 0.0 {
-                ii.push(k);
-                jj.push(col);
-                vv.push(v);
-            }
-        }
-        y_cost[col] = -*rhs;
+        coefs.extend(merged.into_iter().filter(|e| e.1 != 0.0).map(|(k, v)| (row, k, v)));
     }
-    let mut q: std::collections::BTreeMap<usize, f64> = Default::default();
+    let mut q = vec![0.0; nv];
     for &(r, c, w) in cost {
-        *q.entry(svec_index(r, c)).or_insert(0.0) += w * svec_coef(r, c);
+        q[svec_index(r, c)] += w * svec_coef(r, c);
     }
     let diag: Vec<f64> = (0..n)
-        .filter_map(|k| q.get(&svec_index(k, k)).copied())
+        .map(|k| q[svec_index(k, k)])
         .filter(|v| *v > 0.0)
         .collect();
     let scale = if diag.is_empty() {
@@ -372,13 +368,48 @@ pub fn shor_with(
     } else {
         diag.iter().sum::<f64>() / diag.len() as f64
     };
-    let mut b = vec![0.0; nv];
-    for (k, v) in q {
-        b[k] = v / scale;
-    }
-    let a_mat = CscMatrix::new_from_triplets(nv, rows.len(), ii, jj, vv);
-    let p_mat = CscMatrix::<f64>::zeros((rows.len(), rows.len()));
-    let cones = [SupportedConeT::PSDTriangleConeT(n)];
+    q.iter_mut().for_each(|v| *v /= scale);
+    let ne = rows.len();
+    let (mut ii, mut jj, mut vv) = (Vec::new(), Vec::new(), Vec::new());
+    // Primal form (one dense cone): variables svec(X), `A_i . svec(X) = b_i` and `svec(X) = s`
+    // in the cone. Dual form (decomposable): variables y, `s = svec(Q) - sum y_i svec(A_i)`.
+    let (a_mat, b, c, cones) = if options.chordal {
+        for &(row, k, v) in &coefs {
+            ii.push(k);
+            jj.push(row);
+            vv.push(v);
+        }
+        let c: Vec<f64> = rows.iter().map(|(_, rhs)| -rhs).collect();
+        (
+            CscMatrix::new_from_triplets(nv, ne, ii, jj, vv),
+            q,
+            c,
+            vec![SupportedConeT::PSDTriangleConeT(n)],
+        )
+    } else {
+        for &(row, k, v) in &coefs {
+            ii.push(row);
+            jj.push(k);
+            vv.push(v);
+        }
+        for k in 0..nv {
+            ii.push(ne + k);
+            jj.push(k);
+            vv.push(-1.0);
+        }
+        let mut b: Vec<f64> = rows.iter().map(|(_, rhs)| *rhs).collect();
+        b.resize(ne + nv, 0.0);
+        (
+            CscMatrix::new_from_triplets(ne + nv, nv, ii, jj, vv),
+            b,
+            q,
+            vec![
+                SupportedConeT::ZeroConeT(ne),
+                SupportedConeT::PSDTriangleConeT(n),
+            ],
+        )
+    };
+    let p_mat = CscMatrix::<f64>::zeros((c.len(), c.len()));
     let mut builder = DefaultSettingsBuilder::default();
     builder
         .verbose(false)
@@ -394,10 +425,15 @@ pub fn shor_with(
     let settings = builder
         .build()
         .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
-    let mut solver = DefaultSolver::new(&p_mat, &y_cost, &a_mat, &b, &cones, settings)
+    let mut solver = DefaultSolver::new(&p_mat, &c, &a_mat, &b, &cones, settings)
         .map_err(|e| CayleyError::Sdp(format!("{e:?}")))?;
     solver.solve();
-    let z = &solver.solution.z;
+    // The dual form's X is the cone's dual variable; the primal form's is the variable itself.
+    let z = if options.chordal {
+        &solver.solution.z
+    } else {
+        &solver.solution.x
+    };
     if z.len() != nv || z.iter().any(|v| !v.is_finite()) {
         return Err(CayleyError::Sdp(format!(
             "clarabel returned no usable solution ({:?})",

@@ -317,7 +317,10 @@ mod pose_graph {
             // The residual is the g2o-side Cayley log.
             let e = match f.attach {
                 Attach::Unary(k) => f.measurement.inverse().compose(&poses[k]),
-                Attach::Relative(i, j) => f.measurement.inverse().compose(&poses[i].between(&poses[j])),
+                Attach::Relative(i, j) => f
+                    .measurement
+                    .inverse()
+                    .compose(&poses[i].between(&poses[j])),
             };
             assert!((r0 - cay_inv_se2(&e).unwrap()).norm() < 1e-9 * (1.0 + r0.norm()));
         }
@@ -452,9 +455,38 @@ mod pose_graph {
             );
             assert!(sdp.log_svr >= 5.0 && sdp.certified, "seed {seed}");
             assert!(dmax < 1e-6, "seed {seed}: {dmax}");
-            assert!((sdp.polished.solution.cost - local.solution.cost).abs() < 1e-9 * local.solution.cost);
+            assert!(
+                (sdp.polished.solution.cost - local.solution.cost).abs()
+                    < 1e-9 * local.solution.cost
+            );
             assert!(local.grad_norm < 1e-6, "{}", local.grad_norm);
         }
+    }
+
+    #[test]
+    fn dense_primal_and_decomposed_dual_forms_agree() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let (g, _) = trajectory(5, 0.2, &mut rng);
+        let dec = g.sdp_solve(Redundant::ALL, &SdpOptions::default()).unwrap();
+        let dense = g
+            .sdp_solve(
+                Redundant::ALL,
+                &SdpOptions {
+                    chordal: false,
+                    time_limit: None,
+                },
+            )
+            .unwrap();
+        println!(
+            "decomposed: {:.3} s, SVR {:.2}, {:.10}; dense: {:.3} s, SVR {:.2}, {:.10}",
+            dec.sdp_time_s, dec.log_svr, dec.sdp_cost, dense.sdp_time_s, dense.log_svr, dense.sdp_cost
+        );
+        assert!(dec.certified && dense.certified);
+        assert!((dec.sdp_cost - dense.sdp_cost).abs() < 1e-7 * dense.sdp_cost);
+        assert!(
+            (dec.polished.solution.cost - dense.polished.solution.cost).abs()
+                < 1e-10 * dense.polished.solution.cost
+        );
     }
 
     #[test]
@@ -463,7 +495,8 @@ mod pose_graph {
         let g = mixed_graph(&mut rng);
         g.validate().unwrap();
         let mut h = g.clone();
-        h.factors.retain(|f| matches!(f.attach, Attach::Relative(..)));
+        h.factors
+            .retain(|f| matches!(f.attach, Attach::Relative(..)));
         h.anchor = None;
         let e = h.validate().unwrap_err().to_string();
         assert!(e.contains("gauge"), "{e}");

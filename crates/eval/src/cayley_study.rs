@@ -11,8 +11,8 @@ use cayley::pose::Redundant;
 use clap::Args;
 use posegraph::{PoseGraph, ReadOptions};
 use pudq::Pose2;
-use rand::{RngExt, SeedableRng};
 use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
 use rand_distr::Distribution;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -38,6 +38,10 @@ pub struct CayleyStudyArgs {
     /// Poses of the synthetic trajectory (paper Fig. 9: 20).
     #[arg(long, default_value_t = 20)]
     k: usize,
+    /// Trajectory part: the random local-solver start moves each true pose by this standard
+    /// deviation in x and y (m) and heading (rad).
+    #[arg(long, default_value_t = 1.0)]
+    init_spread: f64,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -67,7 +71,11 @@ pub struct CayleyStudyArgs {
 }
 
 fn num(v: f64) -> String {
-    if v.is_finite() { v.to_string() } else { String::new() }
+    if v.is_finite() {
+        v.to_string()
+    } else {
+        String::new()
+    }
 }
 
 fn writer(path: &Path) -> Res<csv::Writer<std::fs::File>> {
@@ -78,10 +86,17 @@ fn writer(path: &Path) -> Res<csv::Writer<std::fs::File>> {
 pub fn run(a: CayleyStudyArgs) -> Res<Value> {
     let start = Instant::now();
     if let Some(p) = a.parts.iter().find(|p| !PARTS.contains(&p.as_str())) {
-        return Err(format!("--parts: unknown part `{p}` (expected {})", PARTS.join(", ")).into());
+        return Err(format!(
+            "--parts: unknown part `{p}` (expected {})",
+            PARTS.join(", ")
+        )
+        .into());
     }
     if a.trials == Some(0) || a.m == 0 || a.k < 2 {
         return Err("--trials and --m must be at least 1 and --k at least 2".into());
+    }
+    if !(a.init_spread.is_finite() && a.init_spread >= 0.0) {
+        return Err("--init-spread must be finite and >= 0".into());
     }
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let has = |p: &str| a.parts.iter().any(|q| q == p);
@@ -111,7 +126,12 @@ pub fn run(a: CayleyStudyArgs) -> Res<Value> {
     }
     summary.insert(
         "figures".into(),
-        json!(figures.iter().map(|p| p.display().to_string()).collect::<Vec<_>>()),
+        json!(
+            figures
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+        ),
     );
     summary.insert("wall_time_s".into(), json!(start.elapsed().as_secs_f64()));
     Ok(Value::Object(summary))
@@ -135,7 +155,10 @@ fn rotation_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Va
         "det",
     ])?;
     let (mut rank1, mut local) = (Vec::new(), Vec::new());
-    println!("rotation averaging: {:>6} {:>8} {:>8}", "sigma", "rank-1", "local");
+    println!(
+        "rotation averaging: {:>6} {:>8} {:>8}",
+        "sigma", "rank-1", "local"
+    );
     for (si, &sigma) in sigmas.iter().enumerate() {
         let normal = rand_distr::Normal::new(0.0, sigma)?;
         let (mut n_r1, mut n_loc) = (0, 0);
@@ -280,9 +303,15 @@ fn pose_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value>
             "fraction of trials",
         ),
         vec![
-            ("SDP rank 1, with redundant constraints".into(), p_all.clone()),
+            (
+                "SDP rank 1, with redundant constraints".into(),
+                p_all.clone(),
+            ),
             ("SDP rank 1, without".into(), p_none.clone()),
-            ("local solver reaches global minimum".into(), p_local.clone()),
+            (
+                "local solver reaches global minimum".into(),
+                p_local.clone(),
+            ),
         ],
         false,
     )?);
@@ -308,8 +337,8 @@ fn random_pose(rng: &mut StdRng, scale: f64) -> Pose2 {
 /// measurements), tightness with the redundant constraints and without (ablation), and how often a
 /// randomly initialized local solver converges at all and reaches the global minimum.
 fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
-    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0];
-    let trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
+    let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
+    let trials = a.trials.unwrap_or(if a.quick { 2 } else { 20 });
     let csv_path = a.out.join("cayley_trajectory.csv");
     let mut w = writer(&csv_path)?;
     w.write_record([
@@ -341,9 +370,19 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
             let (g, truth) = trajectory(a.k, sigma, &mut rng);
             let all = g.sdp_solve(Redundant::ALL, &SdpOptions::default())?;
             let none = g.sdp_solve(Redundant::NONE, &SdpOptions::default())?;
-            // Random start: uniform headings, positions within the trajectory's extent.
-            let extent = truth.iter().map(|p| p.x.abs().max(p.y.abs())).fold(1.0, f64::max);
-            let init: Vec<Pose2> = (0..a.k).map(|_| random_pose(&mut rng, extent)).collect();
+            // Random start: every true pose moved by N(0, spread^2) in x, y (m) and heading (rad).
+            // (Uniform headings trap the local solver on every trial at every sigma.)
+            let spread = rand_distr::Normal::new(0.0, a.init_spread)?;
+            let init: Vec<Pose2> = truth
+                .iter()
+                .map(|p| {
+                    Pose2::new(
+                        p.x + spread.sample(&mut rng),
+                        p.y + spread.sample(&mut rng),
+                        p.theta + spread.sample(&mut rng),
+                    )
+                })
+                .collect();
             let loc = g.local_solve(&init)?;
             let global = all.polished.solution.cost.min(loc.solution.cost);
             let converged = loc.grad_norm <= 1e-6 * (1.0 + loc.solution.cost);
@@ -410,6 +449,7 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
     Ok(json!({
         "csv": csv_path.display().to_string(),
         "poses": a.k,
+        "init_spread": a.init_spread,
         "trials_per_sigma": trials,
         "sigma": sigmas,
         "rank1_redundant": frac[0].iter().map(|p| p.1).collect::<Vec<_>>(),
@@ -460,11 +500,8 @@ pub fn certify_subgraph(
     let cg = CayleyGraph::from_pose_graph(&sub, pudq.poses[sub.anchor()]);
     let sdp = cg.sdp_solve(Redundant::ALL, options)?;
     let global = &sdp.polished.solution.poses;
-    let mut problem = pudq_pgo::PudqPgo::new(
-        &sub,
-        settings.information,
-        pudq_pgo::Preconditioner::None,
-    )?;
+    let mut problem =
+        pudq_pgo::PudqPgo::new(&sub, settings.information, pudq_pgo::Preconditioner::None)?;
     let as_pudq = |p: &[Pose2]| p.iter().map(pudq::Pudq::from_pose).collect::<Vec<_>>();
     let pudq_at_global = rtr::Problem::cost(&mut problem, &as_pudq(global));
     let rpe = |e: &[Pose2], t: &[Pose2]| posegraph::metrics::evaluate(&sub, e, t).rpe_l;
@@ -504,10 +541,11 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
             })
             .collect(),
     };
-    let sizes = a
-        .sizes
-        .clone()
-        .unwrap_or(if a.quick { vec![10, 20] } else { vec![10, 20, 30, 50] });
+    let sizes = a.sizes.clone().unwrap_or(if a.quick {
+        vec![10, 20]
+    } else {
+        vec![10, 20, 30, 50]
+    });
     let csv_path = a.out.join("cayley_subgraphs.csv");
     let mut w = writer(&csv_path)?;
     w.write_record([
@@ -590,19 +628,28 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
     }))
 }
 
-/// Side of the lifted matrix above which the dense (undecomposed) cone is not attempted: clarabel's
-/// KKT system holds a dense block of `(n (n + 1) / 2)^2` entries for it (8 GB at side 190).
-const DENSE_LIMIT: usize = 160;
+/// Side of the lifted matrix above which the dense (undecomposed) cone is not attempted: clarabel
+/// factors a dense block of `(n (n + 1) / 2)^2` entries for it every iteration, ~30 s at side 67
+/// (N = 10) and, extrapolating the cubic growth, about an hour at side 146 (N = 20).
+const DENSE_LIMIT: usize = 100;
 
 /// SDP time vs subgraph size, with and without chordal decomposition, up to where clarabel stops
 /// being practical (the first solve over `--timing-limit`, or a failure).
 fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Value> {
     let graph = read(dir, &a.timing_file)?;
-    let limit = if a.quick { a.timing_limit.min(10.0) } else { a.timing_limit };
-    let sizes: Vec<usize> = [10, 20, 30, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600]
-        .into_iter()
-        .filter(|&n| n <= graph.num_vertices())
-        .collect();
+    let limit = if a.quick {
+        a.timing_limit.min(10.0)
+    } else {
+        a.timing_limit
+    };
+    // --quick: small sizes only, and no dense cone (it alone takes ~30 s at N = 10).
+    let max_n = if a.quick { 50 } else { usize::MAX };
+    let sizes: Vec<usize> = [
+        10, 20, 30, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600,
+    ]
+    .into_iter()
+    .filter(|&n| n <= graph.num_vertices() && n <= max_n)
+    .collect();
     let csv_path = a.out.join("cayley_timing.csv");
     let mut w = writer(&csv_path)?;
     w.write_record([
@@ -625,7 +672,7 @@ fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Va
     );
     let mut series: [Vec<(f64, f64)>; 3] = Default::default();
     let mut stopped_at: Option<(usize, String)> = None;
-    let mut dense_on = true;
+    let mut dense_on = !a.quick;
     for &n in &sizes {
         let sub = graph.induced_subgraph(n);
         if sub.check_solvable("subgraph").is_err() {
@@ -642,18 +689,27 @@ fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Va
                 chordal,
                 time_limit: Some(limit),
             };
-            let (status, svr, cert, iters, secs, lsecs) = match cg.sdp_solve(Redundant::ALL, &opts)
-            {
-                Ok(s) => (
-                    s.status.clone(),
-                    s.log_svr,
-                    s.certified,
-                    s.sdp_iterations,
-                    s.sdp_time_s,
-                    s.polished.time_s,
-                ),
-                Err(e) => (format!("error: {e}"), f64::NAN, false, 0, f64::NAN, f64::NAN),
-            };
+            let (ncons, status, svr, cert, iters, secs, lsecs) =
+                match cg.sdp_solve(Redundant::ALL, &opts) {
+                    Ok(s) => (
+                        s.num_constraints.to_string(),
+                        s.status.clone(),
+                        s.log_svr,
+                        s.certified,
+                        s.sdp_iterations,
+                        s.sdp_time_s,
+                        s.polished.time_s,
+                    ),
+                    Err(e) => (
+                        String::new(),
+                        format!("error: {e}"),
+                        f64::NAN,
+                        false,
+                        0,
+                        f64::NAN,
+                        f64::NAN,
+                    ),
+                };
             println!(
                 "timing ({}): {n:>5} {:>5} {:>7} {:>8} {svr:>8.2} {status:>10} {secs:>9.2}",
                 a.timing_file,
@@ -666,6 +722,7 @@ fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Va
                 n.to_string(),
                 sub.num_edges().to_string(),
                 cg.lifted_size().to_string(),
+                ncons,
                 chordal.to_string(),
                 status.clone(),
                 num(svr),
@@ -699,7 +756,10 @@ fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Va
         &a.out,
         "cayley_timing",
         (
-            &format!("Cayley pose-graph SDP on clarabel: {} subgraphs", a.timing_file),
+            &format!(
+                "Cayley pose-graph SDP on clarabel: {} subgraphs",
+                a.timing_file
+            ),
             "poses N",
             "seconds",
         ),

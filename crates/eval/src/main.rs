@@ -955,4 +955,3 @@ fn bench_cmd(a: BenchArgs) -> CmdResult {
     }
     Ok(json!({"runs": runs, "data_dir": dir.display().to_string(), "cells": cells}))
 }
-
