@@ -353,7 +353,12 @@ pub fn shor_with(
         for &(a, c, v) in terms {
             *merged.entry(svec_index(a, c)).or_insert(0.0) += v * svec_coef(a, c);
         }
-        coefs.extend(merged.into_iter().filter(|e| e.1 != 0.0).map(|(k, v)| (row, k, v)));
+        coefs.extend(
+            merged
+                .into_iter()
+                .filter(|e| e.1 != 0.0)
+                .map(|(k, v)| (row, k, v)),
+        );
     }
     let mut q = vec![0.0; nv];
     for &(r, c, w) in cost {

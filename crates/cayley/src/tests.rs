@@ -479,7 +479,12 @@ mod pose_graph {
             .unwrap();
         println!(
             "decomposed: {:.3} s, SVR {:.2}, {:.10}; dense: {:.3} s, SVR {:.2}, {:.10}",
-            dec.sdp_time_s, dec.log_svr, dec.sdp_cost, dense.sdp_time_s, dense.log_svr, dense.sdp_cost
+            dec.sdp_time_s,
+            dec.log_svr,
+            dec.sdp_cost,
+            dense.sdp_time_s,
+            dense.log_svr,
+            dense.sdp_cost
         );
         assert!(dec.certified && dense.certified);
         assert!((dec.sdp_cost - dense.sdp_cost).abs() < 1e-7 * dense.sdp_cost);

@@ -102,11 +102,33 @@ pub fn run(a: CayleyStudyArgs) -> Res<Value> {
     let has = |p: &str| a.parts.iter().any(|q| q == p);
     let mut summary = serde_json::Map::new();
     let mut figures: Vec<PathBuf> = Vec::new();
+    // The first version's flat keys (rotation: csv, sigma, trials_per_sigma, rank1_fraction,
+    // local_global_fraction; pose: pose_*) are kept beside the nested per-part objects.
     if has("rotation") {
-        summary.insert("rotation".into(), rotation_averaging(&a, &mut figures)?);
+        let r = rotation_averaging(&a, &mut figures)?;
+        for k in [
+            "csv",
+            "sigma",
+            "trials_per_sigma",
+            "rank1_fraction",
+            "local_global_fraction",
+        ] {
+            summary.insert(k.into(), r[k].clone());
+        }
+        summary.insert("rotation".into(), r);
     }
     if has("pose") {
-        summary.insert("pose".into(), pose_averaging(&a, &mut figures)?);
+        let p = pose_averaging(&a, &mut figures)?;
+        for (flat, k) in [
+            ("pose_csv", "csv"),
+            ("pose_sigma", "sigma"),
+            ("pose_rank1_redundant", "rank1_redundant"),
+            ("pose_rank1_plain", "rank1_plain"),
+            ("pose_local_global", "local_global"),
+        ] {
+            summary.insert(flat.into(), p[k].clone());
+        }
+        summary.insert("pose".into(), p);
     }
     if has("trajectory") {
         summary.insert("trajectory".into(), trajectories(&a, &mut figures)?);

@@ -179,7 +179,7 @@ struct InitArgs {
 #[derive(Args)]
 struct SolveArgs {
     /// Solver.
-    #[arg(long, default_value = "pudq-rtr", value_parser = ["pudq-rtr", "sesync", "cartan-sync", "sdp-exact", "lm-se2"])]
+    #[arg(long, default_value = "pudq-rtr", value_parser = clap::builder::PossibleValuesParser::new(SOLVERS))]
     solver: String,
     /// Input pose graph (g2o / TORO).
     #[arg(long)]
@@ -224,6 +224,20 @@ struct SolveArgs {
     #[command(flatten)]
     read: ReadArgs,
 }
+
+/// The `pgo solve --solver` names. `cayley-sdp` (the Cayley-map relaxation of `crates/cayley`)
+/// minimizes a different objective and is practical only up to ~100-150 poses.
+const SOLVERS: [&str; 6] = [
+    "pudq-rtr",
+    "sesync",
+    "cartan-sync",
+    "sdp-exact",
+    "lm-se2",
+    "cayley-sdp",
+];
+
+/// Largest graph `cayley-sdp` accepts (clarabel needs minutes beyond ~150 poses).
+const CAYLEY_MAX_POSES: usize = 1000;
 
 fn parse_init(s: &str) -> Result<InitMethod, String> {
     s.parse()
@@ -326,30 +340,44 @@ fn info(a: InfoArgs) -> CmdResult {
 }
 
 /// Metrics of `estimate` (a graph with the same vertex ids) against `truth`.
+/// Metrics of `estimate` over the truth's edges. An estimate of part of the truth's vertices (e.g.
+/// an induced subgraph) is scored over the truth's edges among those vertices; an estimate with a
+/// vertex the truth lacks is an error.
 fn metrics(
     estimate: &PoseGraph,
     truth: &PoseGraph,
-) -> Result<posegraph::Metrics, posegraph::GraphError> {
+) -> Result<(posegraph::Metrics, usize), posegraph::GraphError> {
+    estimate.match_vertices(truth)?;
+    let sub;
+    let truth = if estimate.num_vertices() < truth.num_vertices() {
+        sub = truth.restrict(|id| estimate.index_of(id).is_some());
+        &sub
+    } else {
+        truth
+    };
     let map = truth.match_vertices(estimate)?;
     let est: Vec<_> = map.iter().map(|&k| estimate.vertices[k].pose).collect();
-    Ok(posegraph::evaluate(truth, &est, &truth.poses()))
+    Ok((
+        posegraph::evaluate(truth, &est, &truth.poses()),
+        truth.num_edges(),
+    ))
 }
 
 fn eval(a: EvalArgs) -> CmdResult {
     let est = read(&a.estimate, &a.read, false)?;
     let truth = read(&a.truth, &a.read, false)?;
-    let m = metrics(&est, &truth)
+    let (m, edges) = metrics(&est, &truth)
         .map_err(|e| format!("{} vs {}: {e}", a.estimate.display(), a.truth.display()))?;
     println!(
         "{} vs {} over {} edges: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
         a.estimate.display(),
         a.truth.display(),
-        truth.num_edges(),
+        edges,
         m.rpe_l,
         m.rpe_e,
         m.ate
     );
-    Ok(json!({"rpe_l": m.rpe_l, "rpe_e": m.rpe_e, "ate": m.ate, "edges": truth.num_edges()}))
+    Ok(json!({"rpe_l": m.rpe_l, "rpe_e": m.rpe_e, "ate": m.ate, "edges": edges}))
 }
 
 fn init(a: InitArgs) -> CmdResult {
@@ -440,7 +468,7 @@ fn add_truth_metrics(
 ) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(tp) = &a.truth {
         let truth = read(tp, &a.read, false)?;
-        let m = metrics(&g.with_poses(poses), &truth)?;
+        let (m, _) = metrics(&g.with_poses(poses), &truth)?;
         println!(
             "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
             tp.display(),
@@ -545,6 +573,64 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
     Ok(summary)
 }
 
+/// The Cayley-map SDP (Sec. 4 of the second paper, planar): certified global minimum of the Cayley
+/// objective with the file's information matrices, anchored at the initialization's anchor pose.
+fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    if g.num_vertices() > CAYLEY_MAX_POSES {
+        return Err(format!(
+            "{}: {} poses; cayley-sdp is practical up to ~100-150 poses (results/cayley_timing.csv) and refuses more than {CAYLEY_MAX_POSES}: use --solver pudq-rtr",
+            a.input.display(),
+            g.num_vertices()
+        )
+        .into());
+    }
+    let t = Instant::now();
+    let init = posegraph::initialize(g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let cg = cayley::graph::CayleyGraph::from_pose_graph(g, init[g.anchor()]);
+    let opts = cayley::SdpOptions {
+        time_limit: a.time_limit,
+        ..Default::default()
+    };
+    let r = cg.sdp_solve(cayley::pose::Redundant::ALL, &opts)?;
+    let time_s = t.elapsed().as_secs_f64();
+    let p = &r.polished;
+    println!(
+        "{}: Cayley SDP (clarabel): status {}, log SVR {:.2}, SDP value {:.10e}, polished cost {:.10e}, gap {:.2e}, {}; lifted side {}, {} constraints; {:.3} s (init {:.3}, SDP {:.3}, polish {:.3})",
+        a.input.display(),
+        r.status,
+        r.log_svr,
+        r.sdp_cost,
+        p.solution.cost,
+        r.relative_gap,
+        if r.certified {
+            "certified global minimum"
+        } else {
+            "NOT certified"
+        },
+        r.lifted_size,
+        r.num_constraints,
+        time_s,
+        init_s,
+        r.sdp_time_s,
+        p.time_s
+    );
+    let num = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
+    let mut summary = json!({
+        "solver": "cayley-sdp", "objective": "cayley", "iterations": r.sdp_iterations,
+        "inner_iterations": p.iterations, "cost": num(p.solution.cost), "sdp_value": num(r.sdp_cost),
+        "grad_norm": num(p.grad_norm), "time_s": time_s, "init_s": init_s, "stop": r.status,
+        "certified": r.certified, "log_svr": num(r.log_svr), "relative_gap": num(r.relative_gap),
+        "lifted_size": r.lifted_size, "constraints": r.num_constraints,
+    });
+    let poses = &p.solution.poses;
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(poses), out)?;
+    }
+    add_truth_metrics(a, g, poses, &mut summary)?;
+    Ok(summary)
+}
+
 fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
     let t = Instant::now();
     let init = posegraph::initialize(g, a.init, a.seed)?;
@@ -605,6 +691,9 @@ fn solve(a: SolveArgs) -> CmdResult {
     let g = read(&a.input, &a.read, true)?;
     if a.solver == "lm-se2" {
         return solve_lm(&a, &g);
+    }
+    if a.solver == "cayley-sdp" {
+        return solve_cayley(&a, &g);
     }
     if a.solver != "pudq-rtr" {
         return solve_sync(&a, &g);
@@ -696,9 +785,7 @@ fn table1_cmd(a: Table1Args) -> CmdResult {
         .unwrap_or_else(|| table1::SOLVERS.iter().map(|s| s.to_string()).collect());
     for s in &solvers {
         let (base, init) = table1::split_solver(s);
-        if !["pudq-rtr", "sesync", "cartan-sync", "sdp-exact", "lm-se2"].contains(&base)
-            || !["chordal", "odometry", "random", "file"].contains(&init)
-        {
+        if !SOLVERS.contains(&base) || !["chordal", "odometry", "random", "file"].contains(&init) {
             return Err(format!("unknown solver '{s}' (expected NAME or NAME:INIT)").into());
         }
     }

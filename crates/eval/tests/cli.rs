@@ -309,3 +309,100 @@ fn cayley_study_quick_writes_csv_and_figure() {
     assert_eq!(csv_rows(&out.join("cayley_pose_averaging.csv")).len(), 15);
     assert!(out.join("cayley_pose_averaging.png").is_file());
 }
+
+#[test]
+fn cayley_study_parts_trajectory_and_subgraphs() {
+    let out = tmp("cayley-parts");
+    let o = out.display().to_string();
+    let j = summary(&pgo(&[
+        "cayley-study",
+        "--parts",
+        "trajectory,subgraphs",
+        "--trials",
+        "1",
+        "--k",
+        "8",
+        "--files",
+        "M3500_1,Grid1000_4",
+        "--sizes",
+        "10,20",
+        "--out",
+        &o,
+    ]));
+    let t = &j["trajectory"];
+    assert_eq!(t["rank1_redundant"][0].as_f64(), Some(1.0));
+    assert_eq!(t["rank1_plain"][0].as_f64(), Some(0.0));
+    assert_eq!(csv_rows(&out.join("cayley_trajectory.csv")).len(), 10);
+    assert!(out.join("cayley_trajectory.png").is_file());
+    // Low-noise published subgraphs: certified, and PUDQ-RTR lands within 1% RPE of the optimum.
+    assert_eq!(j["subgraphs"]["certified"].as_u64(), Some(4));
+    let rows = csv_rows(&out.join("cayley_subgraphs.csv"));
+    assert_eq!(rows.len(), 4);
+    for r in &rows {
+        let (p, c): (f64, f64) = (r[16].parse().unwrap(), r[17].parse().unwrap());
+        assert!((p - c).abs() <= 0.01 * c, "{r:?}");
+        assert_eq!(&r[8], "true", "{r:?}");
+    }
+    // The rotation part did not run: its flat keys are absent.
+    assert!(j.get("rank1_fraction").is_none());
+    let bad = pgo(&["cayley-study", "--parts", "rotations", "--out", &o]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown part `rotations`"));
+}
+
+#[test]
+fn solve_with_the_cayley_sdp_certifies_a_small_graph() {
+    // The first 20 vertices of M3500_1 and the edges among them.
+    let text = std::fs::read_to_string(data("M3500_1")).unwrap();
+    let small: String = text
+        .lines()
+        .filter(|l| {
+            let t: Vec<&str> = l.split_whitespace().collect();
+            let id = |k: usize| t.get(k).and_then(|v| v.parse::<i64>().ok());
+            match t.first() {
+                Some(&"VERTEX_SE2") => id(1).is_some_and(|i| i < 20),
+                Some(&"EDGE_SE2") => id(1).is_some_and(|i| i < 20) && id(2).is_some_and(|j| j < 20),
+                _ => false,
+            }
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let input = tmp("m3500_first20.g2o");
+    std::fs::write(&input, small).unwrap();
+    let (inp, truth) = (input.display().to_string(), data("M3500_ground_truth"));
+    let est = tmp("m3500_first20_cayley.g2o").display().to_string();
+    let j = summary(&pgo(&[
+        "solve",
+        "--solver",
+        "cayley-sdp",
+        "--input",
+        &inp,
+        "--truth",
+        &truth,
+        "--output",
+        &est,
+    ]));
+    assert_eq!(j["solver"], "cayley-sdp");
+    assert_eq!(j["certified"], true);
+    assert!(j["log_svr"].as_f64().unwrap() >= 5.0);
+    let rel = (j["cost"].as_f64().unwrap() - j["sdp_value"].as_f64().unwrap()).abs()
+        / j["cost"].as_f64().unwrap();
+    assert!(rel < 1e-6, "{j}");
+    let p = summary(&pgo(&["solve", "--input", &inp, "--truth", &truth]));
+    let (rc, rp) = (j["rpe_l"].as_f64().unwrap(), p["rpe_l"].as_f64().unwrap());
+    assert!((rc - rp).abs() < 0.01 * rp, "cayley {rc} vs pudq-rtr {rp}");
+    // The written estimate scores the same against the full ground truth.
+    let e = summary(&pgo(&["eval", "--estimate", &est, "--truth", &truth]));
+    assert!((e["rpe_l"].as_f64().unwrap() - rc).abs() < 1e-9);
+    assert_eq!(e["edges"].as_u64(), Some(23));
+    // Too large a graph is refused with a pointer to the scalable solver.
+    let big = pgo(&[
+        "solve",
+        "--solver",
+        "cayley-sdp",
+        "--input",
+        &data("M3500_1"),
+    ]);
+    assert!(!big.status.success());
+    assert!(String::from_utf8_lossy(&big.stderr).contains("use --solver pudq-rtr"));
+}

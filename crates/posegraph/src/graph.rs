@@ -181,6 +181,35 @@ impl PoseGraph {
         }
     }
 
+    /// The subgraph induced by the vertices whose ids `keep` accepts: those vertices (in order) and
+    /// the edges among them, re-indexed. `FIX` marks on kept vertices are kept.
+    pub fn restrict(&self, keep: impl Fn(i64) -> bool) -> PoseGraph {
+        let mut index = vec![None; self.vertices.len()];
+        let mut vertices = Vec::new();
+        for (k, v) in self.vertices.iter().enumerate() {
+            if keep(v.id) {
+                index[k] = Some(vertices.len());
+                vertices.push(v.clone());
+            }
+        }
+        PoseGraph {
+            vertices,
+            edges: self
+                .edges
+                .iter()
+                .filter_map(|e| {
+                    Some(Edge {
+                        i: index[e.i]?,
+                        j: index[e.j]?,
+                        ..e.clone()
+                    })
+                })
+                .collect(),
+            fixed: self.fixed.iter().filter_map(|&f| index[f]).collect(),
+            skipped_lines: self.skipped_lines.clone(),
+        }
+    }
+
     /// Matches `other`'s vertices to this graph's by id: `result[k]` = index in `other` of vertex `k`.
     pub fn match_vertices(&self, other: &PoseGraph) -> Result<Vec<usize>, GraphError> {
         self.vertices
