@@ -354,7 +354,8 @@ impl CayleyGraph {
     /// The QCQP's constraints (eq. 41 and the redundant families), tagged by family:
     /// `"homogenizing"`, `"unit-rotation"`, `"rotation"`, `"translation"`, `"redundant-35"`,
     /// `"redundant-32"` (unary factors) and `"redundant-44"`, `"redundant-norm"` (relative factors).
-    /// `redundant.rot_trans` selects eqs. 35/44, `redundant.trans_norm` eq. 32 and the norm family.
+    /// `redundant.rot_trans` selects eqs. 35/44, `redundant.trans_norm` eq. 32 and
+    /// `redundant.relative_norm` the norm family.
     pub fn constraints(&self, redundant: Redundant) -> Vec<(&'static str, Row)> {
         let mut rows: Vec<(&'static str, Row)> = vec![("homogenizing", (vec![(0, 0, 1.0)], 1.0))];
         for k in 0..self.num_poses {
@@ -441,7 +442,11 @@ impl CayleyGraph {
                     rows.push((tag, q.row()));
                 }
             }
-            if redundant.trans_norm {
+            let wanted = match from {
+                None => redundant.trans_norm,
+                Some(_) => redundant.relative_norm,
+            };
+            if wanted {
                 let mut q = Quad::default();
                 let tag = match from {
                     // r^T r - r^T r~ - phi/2 r^T J r~ - r^T rho = 0 (eq. 32).

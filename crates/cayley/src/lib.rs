@@ -1,6 +1,10 @@
 //! Cayley-map certifiable relaxations in the plane (Barfoot, Holmes, Duembgen,
-//! `../shared/papers/001_ddbfe2ab6daffe47.txt`). So far: rotation averaging (Sec. 3.1) and pose
-//! averaging with its redundant constraints (Sec. 3.2, [`pose`]).
+//! `../shared/papers/001_ddbfe2ab6daffe47.txt`): rotation averaging (Sec. 3.1, this module), pose
+//! averaging with its redundant constraints (Sec. 3.2, [`pose`]), and pose graphs / discrete-time
+//! trajectories with unary and relative measurements (Sec. 4, [`graph`]). Each QCQP goes to
+//! [`shor_with`], which solves Shor's relaxation on clarabel in the dual form so that clarabel's
+//! chordal decomposition splits the PSD cone; [`rank_one_factor`] extracts the solution and the log
+//! singular-value ratio; each problem has a local solver for the same objective.
 //!
 //! # Planar Cayley map (eq. 14)
 //! For SO(2), `phi^ = phi J` with `J = [[0, -1], [1, 0]]` and

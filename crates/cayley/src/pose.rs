@@ -14,9 +14,10 @@
 //! - (32): premultiplying the translation part by `r^T` and using `r^T J r = 0` (J is skew) gives
 //!   `r^T r = r^T r~ + phi/2 r^T J r~ + r^T rho`, quadratic in `x` (one per `m`).
 
+use crate::graph::{Attach, CayleyGraph, Factor};
 use crate::{CayleyError, Row, shor};
 use nalgebra::{Matrix3, Vector3};
-use pudq::{Pose2, wrap_angle};
+use pudq::Pose2;
 
 /// `cay^-1` on SE(2): `xi = (rho_x, rho_y, phi)` with `xi^ = 2 (T - I)(T + I)^-1`; `None` at a
 /// rotation of pi, where `T + I` is singular.
@@ -74,25 +75,36 @@ pub struct PoseSdpSolution {
     pub status: String,
 }
 
-/// Which constraint families to include.
+/// Which redundant constraint families to include.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Redundant {
-    /// Eq. 35 family.
+    /// Eq. 35 (unary / pose averaging) and eq. 44 (relative measurements).
     pub rot_trans: bool,
-    /// Eq. 32 family.
+    /// Eq. 32 (unary / pose averaging).
     pub trans_norm: bool,
+    /// The planar norm family of relative measurements derived in [`crate::graph`] (not in the
+    /// paper; pose averaging has no relative measurements and ignores it).
+    pub relative_norm: bool,
 }
 
 impl Redundant {
-    /// All the paper's redundant constraints.
+    /// Every family.
     pub const ALL: Redundant = Redundant {
         rot_trans: true,
         trans_norm: true,
+        relative_norm: true,
     };
-    /// None (plain Shor relaxation of eq. 31).
+    /// The paper's families only (eqs. 32, 35, 44).
+    pub const PAPER: Redundant = Redundant {
+        rot_trans: true,
+        trans_norm: true,
+        relative_norm: false,
+    };
+    /// None (plain Shor relaxation of eq. 31 / eq. 41).
     pub const NONE: Redundant = Redundant {
         rot_trans: false,
         trans_norm: false,
+        relative_norm: false,
     };
 }
 
@@ -132,55 +144,35 @@ impl PoseAveraging {
             .sum()
     }
 
-    /// Local solver: Newton on `(x, y, theta)` with central-difference derivatives and backtracking.
+    /// The same problem as a one-pose [`CayleyGraph`] with unary factors: pose `X = T^-1` and
+    /// measurements `z_m = T~_m^-1`, since `cay^-1(z^-1 X) = cay^-1(T~ T^-1) = -cay^-1(T T~^-1)`
+    /// (the same cost; a test checks it).
+    pub fn as_graph(&self) -> CayleyGraph {
+        CayleyGraph {
+            num_poses: 1,
+            factors: self
+                .poses
+                .iter()
+                .zip(self.w_rho.iter().zip(&self.w_phi))
+                .map(|(z, (&wr, &wp))| Factor {
+                    attach: Attach::Unary(0),
+                    measurement: z.inverse(),
+                    weight: Matrix3::from_diagonal(&Vector3::new(wr, wr, wp)),
+                })
+                .collect(),
+            anchor: None,
+        }
+    }
+
+    /// Local solver: the trust-region Gauss-Newton of [`CayleyGraph::local_solve`] on
+    /// [`Self::as_graph`], from `t0`.
     pub fn local_solve(&self, t0: &Pose2) -> Result<PoseSolution, CayleyError> {
         self.validate()?;
-        let mut p = Vector3::new(t0.x, t0.y, wrap_angle(t0.theta));
-        let pose = |v: &Vector3<f64>| Pose2::new(v[0], v[1], wrap_angle(v[2]));
-        let mut f = self.cost(&pose(&p));
-        let h = 1e-5;
-        for _ in 0..200 {
-            let fv = |v: Vector3<f64>| self.cost(&pose(&v));
-            let mut g = Vector3::zeros();
-            let mut hm = Matrix3::zeros();
-            for a in 0..3 {
-                let mut ea = Vector3::zeros();
-                ea[a] = h;
-                g[a] = (fv(p + ea) - fv(p - ea)) / (2.0 * h);
-                for b in 0..3 {
-                    let mut eb = Vector3::zeros();
-                    eb[b] = h;
-                    hm[(a, b)] = (fv(p + ea + eb) - fv(p + ea - eb) - fv(p - ea + eb)
-                        + fv(p - ea - eb))
-                        / (4.0 * h * h);
-                }
-            }
-            if !g.iter().all(|v| v.is_finite()) || g.norm() < 1e-9 * (1.0 + f) {
-                break;
-            }
-            let mut step = match nalgebra::Cholesky::new(0.5 * (hm + hm.transpose())) {
-                Some(c) => -c.solve(&g),
-                None => -g * (0.1 / g.norm().max(1e-12)),
-            };
-            let mut accepted = false;
-            for _ in 0..60 {
-                let fc = fv(p + step);
-                if fc.is_finite() && fc < f {
-                    p += step;
-                    p[2] = wrap_angle(p[2]);
-                    f = fc;
-                    accepted = true;
-                    break;
-                }
-                step *= 0.5;
-            }
-            if !accepted {
-                break;
-            }
-        }
+        let r = self.as_graph().local_solve(&[t0.inverse()])?;
+        let pose = r.solution.poses[0].inverse();
         Ok(PoseSolution {
-            pose: pose(&p),
-            cost: f,
+            cost: self.cost(&pose),
+            pose,
         })
     }
 

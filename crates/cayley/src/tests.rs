@@ -495,6 +495,36 @@ mod pose_graph {
     }
 
     #[test]
+    fn published_subgraph_needs_the_derived_norm_family() {
+        // First 20 vertices of M3500_1 (23 edges, 4 loops), relative measurements only.
+        let dir = posegraph::published_data_dir().expect("published data in ../shared");
+        let g = posegraph::read_g2o(dir.join("M3500_1.g2o"), &Default::default()).unwrap();
+        let sub = g.induced_subgraph(20);
+        let init = posegraph::chordal_initialization(&sub).unwrap();
+        let cg = CayleyGraph::from_pose_graph(&sub, init[0]);
+        let all = cg
+            .sdp_solve(Redundant::ALL, &SdpOptions::default())
+            .unwrap();
+        let paper = cg
+            .sdp_solve(Redundant::PAPER, &SdpOptions::default())
+            .unwrap();
+        println!(
+            "log SVR: all {:.2}, paper's families {:.2}; gap {:.2e}",
+            all.log_svr, paper.log_svr, all.relative_gap
+        );
+        assert!(all.certified, "{}", all.log_svr);
+        assert!(paper.log_svr < 5.0, "{}", paper.log_svr);
+        // The paper's relaxation is still a valid lower bound.
+        assert!(paper.sdp_cost <= all.sdp_cost * (1.0 + 1e-8));
+        // Certified optimum = the local solver's optimum from the chordal start, to 1e-6.
+        let local = cg.local_solve(&init).unwrap();
+        for (a, b) in all.extracted.poses.iter().zip(&local.solution.poses) {
+            let d = a.between(b);
+            assert!(d.x.abs().max(d.y.abs()).max(d.theta.abs()) < 1e-6, "{d:?}");
+        }
+    }
+
+    #[test]
     fn bad_graphs_are_errors() {
         let mut rng = StdRng::seed_from_u64(8);
         let g = mixed_graph(&mut rng);

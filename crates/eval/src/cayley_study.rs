@@ -368,6 +368,7 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         "trial",
         "poses",
         "log_svr_redundant",
+        "log_svr_paper",
         "log_svr_plain",
         "certified",
         "relative_gap",
@@ -379,18 +380,19 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         "sdp_time_s",
         "local_time_s",
     ])?;
-    let mut frac: [Vec<(f64, f64)>; 4] = Default::default();
+    let mut frac: [Vec<(f64, f64)>; 5] = Default::default();
     let (mut sdp_times, mut local_times) = (Vec::new(), Vec::new());
     println!(
-        "trajectory (K = {}): {:>6} {:>10} {:>8} {:>10} {:>8}",
-        a.k, "sigma", "redundant", "plain", "converged", "global"
+        "trajectory (K = {}): {:>6} {:>10} {:>8} {:>8} {:>10} {:>8}",
+        a.k, "sigma", "redundant", "paper", "plain", "converged", "global"
     );
     for (si, &sigma) in sigmas.iter().enumerate() {
-        let mut count = [0usize; 4];
+        let mut count = [0usize; 5];
         for t in 0..trials {
             let mut rng = StdRng::seed_from_u64(a.seed ^ 0x7a1 ^ ((si as u64) << 32) ^ t as u64);
             let (g, truth) = trajectory(a.k, sigma, &mut rng);
             let all = g.sdp_solve(Redundant::ALL, &SdpOptions::default())?;
+            let paper = g.sdp_solve(Redundant::PAPER, &SdpOptions::default())?;
             let none = g.sdp_solve(Redundant::NONE, &SdpOptions::default())?;
             // Random start: every true pose moved by N(0, spread^2) in x, y (m) and heading (rad).
             // (Uniform headings trap the local solver on every trial at every sigma.)
@@ -409,7 +411,13 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
             let global = all.polished.solution.cost.min(loc.solution.cost);
             let converged = loc.grad_norm <= 1e-6 * (1.0 + loc.solution.cost);
             let is_glob = loc.solution.cost <= global * (1.0 + 1e-6);
-            let flags = [all.log_svr >= 5.0, none.log_svr >= 5.0, converged, is_glob];
+            let flags = [
+                all.log_svr >= 5.0,
+                paper.log_svr >= 5.0,
+                none.log_svr >= 5.0,
+                converged,
+                is_glob,
+            ];
             for (c, f) in count.iter_mut().zip(flags) {
                 *c += usize::from(f);
             }
@@ -420,6 +428,7 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
                 t.to_string(),
                 a.k.to_string(),
                 num(all.log_svr),
+                num(paper.log_svr),
                 num(none.log_svr),
                 all.certified.to_string(),
                 num(all.relative_gap),
@@ -435,20 +444,22 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         w.flush()?;
         let f = |k: usize| k as f64 / trials as f64;
         println!(
-            "trajectory (K = {}): {sigma:>6} {:>10.2} {:>8.2} {:>10.2} {:>8.2}",
+            "trajectory (K = {}): {sigma:>6} {:>10.2} {:>8.2} {:>8.2} {:>10.2} {:>8.2}",
             a.k,
             f(count[0]),
             f(count[1]),
             f(count[2]),
-            f(count[3])
+            f(count[3]),
+            f(count[4])
         );
         for (s, c) in frac.iter_mut().zip(count) {
             s.push((sigma, f(c)));
         }
     }
     let names = [
-        "SDP rank 1, with redundant constraints",
-        "SDP rank 1, without",
+        "SDP rank 1, all redundant constraints",
+        "SDP rank 1, the paper's (no relative norm)",
+        "SDP rank 1, none",
         "local solver converges",
         "local solver reaches global minimum",
     ];
@@ -475,9 +486,10 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         "trials_per_sigma": trials,
         "sigma": sigmas,
         "rank1_redundant": frac[0].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "rank1_plain": frac[1].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_converged": frac[2].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_global": frac[3].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "rank1_paper": frac[1].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "rank1_plain": frac[2].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_converged": frac[3].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "local_global": frac[4].iter().map(|p| p.1).collect::<Vec<_>>(),
         "mean_sdp_time_s": mean(&sdp_times),
         "mean_local_time_s": mean(&local_times),
     }))
@@ -489,6 +501,8 @@ pub struct SubgraphResult {
     pub edges: usize,
     /// The SDP with all redundant constraints, anchored at PUDQ-RTR's anchor pose.
     pub sdp: GraphSdpSolution,
+    /// log SVR of the SDP with only the paper's redundant families (ablation).
+    pub log_svr_paper: f64,
     /// PUDQ-RTR's objective (chordal init, paper settings) at its estimate and at the Cayley
     /// global minimum.
     pub pudq_cost: (f64, f64),
@@ -521,6 +535,7 @@ pub fn certify_subgraph(
     let pudq = pudq_pgo::solve(&sub, &init, &settings, &mut rtr::Silent)?;
     let cg = CayleyGraph::from_pose_graph(&sub, pudq.poses[sub.anchor()]);
     let sdp = cg.sdp_solve(Redundant::ALL, options)?;
+    let paper = cg.sdp_solve(Redundant::PAPER, options)?;
     let global = &sdp.polished.solution.poses;
     let mut problem =
         pudq_pgo::PudqPgo::new(&sub, settings.information, pudq_pgo::Preconditioner::None)?;
@@ -529,6 +544,7 @@ pub fn certify_subgraph(
     let rpe = |e: &[Pose2], t: &[Pose2]| posegraph::metrics::evaluate(&sub, e, t).rpe_l;
     Ok(SubgraphResult {
         edges: sub.num_edges(),
+        log_svr_paper: paper.log_svr,
         pudq_cost: (pudq.report.cost, pudq_at_global),
         cayley_cost_at_pudq: cg.cost(&pudq.poses),
         cayley_local_from_pudq: cg.local_solve(&pudq.poses)?.solution.cost,
@@ -582,6 +598,7 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
         "certified",
         "relative_gap",
         "sdp_cost",
+        "log_svr_paper",
         "cayley_global_cost",
         "cayley_cost_at_pudq",
         "cayley_local_from_pudq",
@@ -594,10 +611,19 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
         "pudq_time_s",
     ])?;
     println!(
-        "subgraphs: {:>12} {:>4} {:>4} {:>7} {:>9} {:>10} {:>10} {:>9} {:>7}",
-        "file", "N", "M", "log SVR", "certified", "RPE PUDQ", "RPE Cayley", "between", "SDP s"
+        "subgraphs: {:>12} {:>4} {:>4} {:>7} {:>9} {:>7} {:>10} {:>10} {:>9} {:>7}",
+        "file",
+        "N",
+        "M",
+        "log SVR",
+        "certified",
+        "paper",
+        "RPE PUDQ",
+        "RPE Cayley",
+        "between",
+        "SDP s"
     );
-    let (mut done, mut certified) = (0usize, 0usize);
+    let (mut done, mut certified, mut rank1_paper) = (0usize, 0usize, 0usize);
     let mut truths: std::collections::BTreeMap<String, PoseGraph> = Default::default();
     for f in &files {
         let graph = read(dir, f)?;
@@ -611,9 +637,17 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
             let s = &r.sdp;
             done += 1;
             certified += usize::from(s.certified);
+            rank1_paper += usize::from(r.log_svr_paper >= 5.0);
             println!(
-                "subgraphs: {f:>12} {n:>4} {:>4} {:>7.2} {:>9} {:>10.3e} {:>10.3e} {:>9.1e} {:>7.2}",
-                r.edges, s.log_svr, s.certified, r.rpe.0, r.rpe.1, r.rpe_between, s.sdp_time_s
+                "subgraphs: {f:>12} {n:>4} {:>4} {:>7.2} {:>9} {:>7.2} {:>10.3e} {:>10.3e} {:>9.1e} {:>7.2}",
+                r.edges,
+                s.log_svr,
+                s.certified,
+                r.log_svr_paper,
+                r.rpe.0,
+                r.rpe.1,
+                r.rpe_between,
+                s.sdp_time_s
             );
             w.write_record([
                 f.clone(),
@@ -627,6 +661,7 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
                 s.certified.to_string(),
                 num(s.relative_gap),
                 num(s.sdp_cost),
+                num(r.log_svr_paper),
                 num(s.polished.solution.cost),
                 num(r.cayley_cost_at_pudq),
                 num(r.cayley_local_from_pudq),
@@ -647,6 +682,7 @@ fn subgraphs(a: &CayleyStudyArgs, dir: &Path) -> Res<Value> {
         "sizes": sizes,
         "solved": done,
         "certified": certified,
+        "rank1_paper_families": rank1_paper,
     }))
 }
 

@@ -336,13 +336,23 @@ fn cayley_study_parts_trajectory_and_subgraphs() {
     assert!(out.join("cayley_trajectory.png").is_file());
     // Low-noise published subgraphs: certified, and PUDQ-RTR lands within 1% RPE of the optimum.
     assert_eq!(j["subgraphs"]["certified"].as_u64(), Some(4));
-    let rows = csv_rows(&out.join("cayley_subgraphs.csv"));
+    let path = out.join("cayley_subgraphs.csv");
+    let header = csv::Reader::from_path(&path)
+        .unwrap()
+        .headers()
+        .unwrap()
+        .clone();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows = csv_rows(&path);
     assert_eq!(rows.len(), 4);
     for r in &rows {
-        let (p, c): (f64, f64) = (r[16].parse().unwrap(), r[17].parse().unwrap());
+        let p: f64 = r[col("rpe_l_pudq")].parse().unwrap();
+        let c: f64 = r[col("rpe_l_cayley")].parse().unwrap();
         assert!((p - c).abs() <= 0.01 * c, "{r:?}");
-        assert_eq!(&r[8], "true", "{r:?}");
+        assert_eq!(&r[col("certified")], "true", "{r:?}");
     }
+    // Without the derived relative norm family the loops of a 20-vertex subgraph are not tight.
+    assert!(j["subgraphs"]["rank1_paper_families"].as_u64().unwrap() < 4);
     // The rotation part did not run: its flat keys are absent.
     assert!(j.get("rank1_fraction").is_none());
     let bad = pgo(&["cayley-study", "--parts", "rotations", "--out", &o]);
