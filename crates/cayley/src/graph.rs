@@ -279,11 +279,9 @@ impl CayleyGraph {
             return bad("relative measurements alone leave the gauge free: anchor a pose".into());
         }
         let mut comp_grounded = vec![false; n];
-        for k in 0..n {
-            if grounded[k] {
-                let r = root(&mut parent, k);
-                comp_grounded[r] = true;
-            }
+        for (k, _) in grounded.iter().enumerate().filter(|g| *g.1) {
+            let r = root(&mut parent, k);
+            comp_grounded[r] = true;
         }
         if let Some(k) = (0..n).find(|&k| !comp_grounded[root(&mut parent, k)]) {
             return bad(format!(

@@ -366,3 +366,22 @@ fn mutated_real_file_never_panics() {
         "mutations should produce both outcomes: ok {ok}, err {err}"
     );
 }
+
+#[test]
+fn restrict_keeps_the_chosen_vertices_and_the_edges_among_them() {
+    let g = parse(
+        "VERTEX_SE2 3 0 0 0\nVERTEX_SE2 7 1 0 0\nVERTEX_SE2 9 2 0 0\nVERTEX_SE2 12 3 0 0\n\
+         EDGE_SE2 3 7 1 0 0 1 0 0 1 0 1\nEDGE_SE2 7 9 1 0 0 1 0 0 1 0 1\n\
+         EDGE_SE2 9 12 1 0 0 1 0 0 1 0 1\nEDGE_SE2 12 7 2 0 0 1 0 0 1 0 1\nFIX 7\n",
+    )
+    .unwrap();
+    let r = g.restrict(|id| id != 9);
+    let ids: Vec<i64> = r.vertices.iter().map(|v| v.id).collect();
+    assert_eq!(ids, vec![3, 7, 12]);
+    // Edges 3-7 and 12-7 survive, re-indexed; the two through vertex 9 are dropped.
+    let pairs: Vec<(usize, usize)> = r.edges.iter().map(|e| (e.i, e.j)).collect();
+    assert_eq!(pairs, vec![(0, 1), (2, 1)]);
+    assert_eq!(r.edges[1].measurement.x, 2.0);
+    assert_eq!(r.fixed, vec![1]);
+    assert_eq!(g.restrict(|_| true), g);
+}
