@@ -181,9 +181,30 @@ impl PoseAveraging {
         7 + 3 * m + k
     }
 
+    /// `sqrt(W)` of the lifted entry `idx` when it is a residual (the lifted vector stores the
+    /// whitened `eta = sqrt(W) xi`, as in [`crate::graph`]), else 1.
+    fn whitening(&self, idx: usize) -> f64 {
+        if idx < 7 {
+            return 1.0;
+        }
+        let (m, k) = ((idx - 7) / 3, (idx - 7) % 3);
+        if k < 2 { self.w_rho[m] } else { self.w_phi[m] }.sqrt()
+    }
+
     /// The QCQP constraint rows, tagged by family: `"orthonormal"`, `"rotation"`, `"translation"`,
-    /// `"redundant-35"`, `"redundant-32"`.
+    /// `"redundant-35"`, `"redundant-32"`, in the whitened residual variables.
     pub fn constraints(&self, redundant: Redundant) -> Vec<(&'static str, Row)> {
+        let mut rows = self.raw_constraints(redundant);
+        for (_, (terms, _)) in rows.iter_mut() {
+            for (a, c, v) in terms.iter_mut() {
+                *v /= self.whitening(*a) * self.whitening(*c);
+            }
+        }
+        rows
+    }
+
+    /// [`Self::constraints`] in the raw residuals `xi`.
+    fn raw_constraints(&self, redundant: Redundant) -> Vec<(&'static str, Row)> {
         let mut rows: Vec<(&'static str, Row)> = vec![
             ("orthonormal", (vec![(0, 0, 1.0)], 1.0)),
             ("orthonormal", (vec![(1, 1, 1.0), (2, 2, 1.0)], 1.0)),
@@ -290,13 +311,17 @@ impl PoseAveraging {
         rows
     }
 
-    /// The lifted vector `x` of a pose (with its residuals `xi_m = cay^-1(T T~_m^-1)`).
+    /// The lifted vector `x` of a pose (with its whitened residuals `sqrt(W) xi_m`,
+    /// `xi_m = cay^-1(T T~_m^-1)`).
     pub fn lift(&self, t: &Pose2) -> Option<Vec<f64>> {
         let (s, c) = t.theta.sin_cos();
         let mut x = vec![1.0, c, s, -s, c, t.x, t.y];
         for z in &self.poses {
             let xi = cay_inv_se2(&t.compose(&z.inverse()))?;
             x.extend([xi[0], xi[1], xi[2]]);
+        }
+        for (k, v) in x.iter_mut().enumerate() {
+            *v *= self.whitening(k);
         }
         Some(x)
     }
@@ -311,12 +336,8 @@ impl PoseAveraging {
             .into_iter()
             .map(|(_, r)| r)
             .collect();
-        let mut cost = Vec::new();
-        for k in 0..m {
-            cost.push((Self::var(k, 0), Self::var(k, 0), self.w_rho[k]));
-            cost.push((Self::var(k, 1), Self::var(k, 1), self.w_rho[k]));
-            cost.push((Self::var(k, 2), Self::var(k, 2), self.w_phi[k]));
-        }
+        // sum xi^T W xi = sum |eta|^2.
+        let cost: Vec<(usize, usize, f64)> = (7..n).map(|v| (v, v, 1.0)).collect();
         let (x, status) = shor(n, &rows, &cost)?;
         let (u, log_svr) = crate::rank_one_factor(&x);
         let pose = Pose2::new(u[5], u[6], u[2].atan2(u[1]));

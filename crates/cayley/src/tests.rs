@@ -50,8 +50,8 @@ fn relaxation_is_tight_at_low_noise_and_matches_the_global_minimum() {
             sdp.log_svr
         );
         assert!((sdp.det - 1.0).abs() < 1e-5);
-        // The raw extraction is within clarabel's resolution; polished, it is the global minimum.
-        assert!(wrap_angle(sdp.solution.theta - best.theta).abs() < 2e-5);
+        // The raw extraction and its polish both match the global minimum to 1e-6.
+        assert!(wrap_angle(sdp.solution.theta - best.theta).abs() < 1e-6);
         assert!(wrap_angle(sdp.polished.theta - best.theta).abs() < 1e-6);
         assert!(wrap_angle(local.theta - best.theta).abs() < 1e-6);
         assert!((sdp.sdp_cost - best.cost).abs() <= 1e-6 * best.cost.max(1.0));
@@ -194,6 +194,21 @@ mod pose_averaging {
             );
             assert!(sdp.polished.cost <= best * (1.0 + 1e-6));
             assert!((sdp.sdp_cost - sdp.polished.cost).abs() <= 1e-5 * sdp.polished.cost);
+            // The raw extraction of the paper's form (C = [c1 c2], det dropped) is within 1e-5 of
+            // the local optimum (log SVR 8.7 on seed 0); that of the planar form (C = [u, J u],
+            // crate::graph) within 1e-6.
+            let gap = |a: &Pose2, b: &Pose2| {
+                let d = a.between(b);
+                d.x.abs().max(d.y.abs()).max(d.theta.abs())
+            };
+            assert!(gap(&sdp.solution.pose, &sdp.polished.pose) < 1e-5);
+            let planar = p
+                .as_graph()
+                .sdp_solve(Redundant::ALL, &crate::SdpOptions::default())
+                .unwrap();
+            assert!(planar.certified);
+            assert!(gap(&planar.extracted.poses[0].inverse(), &sdp.polished.pose) < 1e-6);
+            assert!((planar.polished.solution.cost - sdp.polished.cost).abs() < 1e-9 * best);
         }
     }
 
