@@ -232,7 +232,7 @@ fn rotation_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Va
             ("SDP rank 1 (log SVR >= 5)".into(), rank1.clone()),
             ("local solver reaches global minimum".into(), local.clone()),
         ],
-        false,
+        (true, false),
     )?);
     Ok(json!({
         "csv": csv_path.display().to_string(),
@@ -335,7 +335,7 @@ fn pose_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value>
                 p_local.clone(),
             ),
         ],
-        false,
+        (true, false),
     )?);
     Ok(json!({
         "csv": csv_path.display().to_string(),
@@ -382,6 +382,10 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
     ])?;
     let mut frac: [Vec<(f64, f64)>; 5] = Default::default();
     let (mut sdp_times, mut local_times) = (Vec::new(), Vec::new());
+    // Fig. 8 analogue: the first certified trial whose local solve is trapped (sigma, truth, unary
+    // measurements, local, global).
+    type Example = (f64, Vec<Pose2>, Vec<Pose2>, Vec<Pose2>, Vec<Pose2>);
+    let mut example: Option<Example> = None;
     println!(
         "trajectory (K = {}): {:>6} {:>10} {:>8} {:>8} {:>10} {:>8}",
         a.k, "sigma", "redundant", "paper", "plain", "converged", "global"
@@ -423,6 +427,21 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
             }
             sdp_times.push(all.sdp_time_s);
             local_times.push(loc.time_s);
+            if example.is_none() && all.certified && !is_glob {
+                let unary = g
+                    .factors
+                    .iter()
+                    .filter(|f| matches!(f.attach, cayley::graph::Attach::Unary(_)))
+                    .map(|f| f.measurement)
+                    .collect();
+                example = Some((
+                    sigma,
+                    truth.clone(),
+                    unary,
+                    loc.solution.poses.clone(),
+                    all.polished.solution.poses.clone(),
+                ));
+            }
             w.write_record([
                 sigma.to_string(),
                 t.to_string(),
@@ -476,8 +495,30 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
             .zip(&frac)
             .map(|(n, s)| (n.to_string(), s.clone()))
             .collect(),
-        false,
+        (true, false),
     )?);
+    if let Some((sigma, truth, unary, local, global)) = &example {
+        let xy = |p: &[Pose2]| p.iter().map(|q| (q.x, q.y)).collect::<Vec<_>>();
+        figures.extend(plots::study_chart(
+            &a.out,
+            "cayley_trajectory_example",
+            (
+                &format!(
+                    "Trajectory (K = {}, sigma = {sigma}): local solver trapped",
+                    a.k
+                ),
+                "x [m]",
+                "y [m]",
+            ),
+            vec![
+                ("groundtruth".into(), xy(truth)),
+                ("noisy pose measurements".into(), xy(unary)),
+                ("local solver (trapped)".into(), xy(local)),
+                ("SDP, certified global minimum".into(), xy(global)),
+            ],
+            (false, false),
+        )?);
+    }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     Ok(json!({
         "csv": csv_path.display().to_string(),
@@ -490,6 +531,7 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         "rank1_plain": frac[2].iter().map(|p| p.1).collect::<Vec<_>>(),
         "local_converged": frac[3].iter().map(|p| p.1).collect::<Vec<_>>(),
         "local_global": frac[4].iter().map(|p| p.1).collect::<Vec<_>>(),
+        "example_sigma": example.as_ref().map(|e| e.0),
         "mean_sdp_time_s": mean(&sdp_times),
         "mean_local_time_s": mean(&local_times),
     }))
@@ -826,7 +868,7 @@ fn timing(a: &CayleyStudyArgs, dir: &Path, figures: &mut Vec<PathBuf>) -> Res<Va
             ("SDP, one dense cone".into(), series[1].clone()),
             ("local solver (polish)".into(), series[2].clone()),
         ],
-        true,
+        (true, true),
     )?);
     Ok(json!({
         "csv": csv_path.display().to_string(),

@@ -343,13 +343,13 @@ pub fn fig3(
 }
 
 /// A line chart of named series (colors in order), e.g. the Cayley studies' Figs. 2, 5, 6 and 9
-/// analogues (fraction of trials vs sigma) and their timing plot.
+/// analogues (fraction of trials vs sigma), their timing plot and the Fig. 8 example trajectory.
 pub fn study_chart(
     out: &Path,
     stem: &str,
     labels: (&str, &str, &str),
     series: Vec<(String, Vec<(f64, f64)>)>,
-    log_y: bool,
+    (log_x, log_y): (bool, bool),
 ) -> Res<Vec<PathBuf>> {
     let series: Vec<Series> = series
         .into_iter()
@@ -362,6 +362,6 @@ pub fn study_chart(
         .collect();
     let (title, xlabel, ylabel) = labels;
     both!(&out.join(stem), (800, 520), |area| {
-        line_chart(&area, title, xlabel, ylabel, &series, true, log_y)
+        line_chart(&area, title, xlabel, ylabel, &series, log_x, log_y)
     })
 }
