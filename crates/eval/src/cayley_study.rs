@@ -4,6 +4,7 @@
 //!
 //! Every part writes its CSV row by row (flushed), so an interrupted study keeps what it finished.
 
+use crate::csv_num as num;
 use crate::plots;
 use cayley::SdpOptions;
 use cayley::graph::{CayleyGraph, GraphSdpSolution, trajectory};
@@ -68,14 +69,6 @@ pub struct CayleyStudyArgs {
     /// Output folder.
     #[arg(long, default_value = "results")]
     out: PathBuf,
-}
-
-fn num(v: f64) -> String {
-    if v.is_finite() {
-        v.to_string()
-    } else {
-        String::new()
-    }
 }
 
 fn writer(path: &Path) -> Res<csv::Writer<std::fs::File>> {
@@ -159,13 +152,112 @@ pub fn run(a: CayleyStudyArgs) -> Res<Value> {
     Ok(Value::Object(summary))
 }
 
+/// A per-trial yes/no outcome of a tightness sweep: its column in the printed table, its legend in
+/// the figure and its key (fractions vs sigma) in the JSON summary.
+struct Flag {
+    short: &'static str,
+    legend: &'static str,
+    key: &'static str,
+}
+
+/// A tightness sweep over noise levels: CSV `<stem>.csv`, a printed row of fractions per level,
+/// and the figure `<stem>.{png,svg}` of the fraction of trials where each [`Flag`] held vs sigma.
+struct Sweep<'a> {
+    /// Prefix of the printed lines.
+    label: String,
+    /// File stem of the CSV and the figure in `--out`.
+    stem: &'a str,
+    /// Figure title and x-axis label.
+    title: String,
+    xlabel: &'a str,
+    sigmas: &'a [f64],
+    trials: usize,
+    /// CSV header; each trial returns one record in this layout.
+    header: &'a [&'a str],
+    flags: &'static [Flag],
+}
+
+impl Sweep<'_> {
+    /// Runs `trial(level, sigma, t)` for every level and trial; it returns the trial's flags (one per
+    /// [`Sweep::flags`]) and its CSV record. The CSV is flushed after each level. Returns the part's
+    /// JSON summary: `csv`, `trials_per_sigma`, `sigma` and each flag's fractions.
+    fn run(
+        &self,
+        out: &Path,
+        figures: &mut Vec<PathBuf>,
+        mut trial: impl FnMut(usize, f64, usize) -> Res<(Vec<bool>, Vec<String>)>,
+    ) -> Res<serde_json::Map<String, Value>> {
+        let csv_path = out.join(format!("{}.csv", self.stem));
+        let mut w = writer(&csv_path)?;
+        w.write_record(self.header)?;
+        let width = |f: &Flag| f.short.len().max(8);
+        let head: String = self
+            .flags
+            .iter()
+            .map(|f| format!(" {:>w$}", f.short, w = width(f)))
+            .collect();
+        println!("{}: {:>6}{head}", self.label, "sigma");
+        let mut per_flag = vec![Vec::new(); self.flags.len()];
+        for (level, &sigma) in self.sigmas.iter().enumerate() {
+            let mut count = vec![0usize; self.flags.len()];
+            for t in 0..self.trials {
+                let (held, record) = trial(level, sigma, t)?;
+                for (c, h) in count.iter_mut().zip(held) {
+                    *c += usize::from(h);
+                }
+                w.write_record(&record)?;
+            }
+            w.flush()?;
+            let mut line = String::new();
+            for ((f, c), series) in self.flags.iter().zip(count).zip(&mut per_flag) {
+                let frac = c as f64 / self.trials as f64;
+                line += &format!(" {frac:>w$.2}", w = width(f));
+                series.push((sigma, frac));
+            }
+            println!("{}: {sigma:>6}{line}", self.label);
+        }
+        figures.extend(plots::study_chart(
+            out,
+            self.stem,
+            (&self.title, self.xlabel, "fraction of trials"),
+            self.flags
+                .iter()
+                .zip(&per_flag)
+                .map(|(f, s)| (f.legend.to_string(), s.clone()))
+                .collect(),
+            (true, false),
+        )?);
+        let mut summary = serde_json::Map::new();
+        summary.insert("csv".into(), json!(csv_path.display().to_string()));
+        summary.insert("trials_per_sigma".into(), json!(self.trials));
+        summary.insert("sigma".into(), json!(self.sigmas));
+        for (f, s) in self.flags.iter().zip(&per_flag) {
+            summary.insert(
+                f.key.into(),
+                json!(s.iter().map(|p| p.1).collect::<Vec<_>>()),
+            );
+        }
+        Ok(summary)
+    }
+}
+
 /// Fig. 2 analogue: planar rotation averaging.
 fn rotation_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    const FLAGS: &[Flag] = &[
+        Flag {
+            short: "rank-1",
+            legend: "SDP rank 1 (log SVR >= 5)",
+            key: "rank1_fraction",
+        },
+        Flag {
+            short: "local",
+            legend: "local solver reaches global minimum",
+            key: "local_global_fraction",
+        },
+    ];
     let trials = a.trials.unwrap_or(if a.quick { 10 } else { 100 });
     let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
-    let csv_path = a.out.join("cayley_rotation_averaging.csv");
-    let mut w = writer(&csv_path)?;
-    w.write_record([
+    let header = [
         "sigma",
         "trial",
         "log_svr",
@@ -175,81 +267,71 @@ fn rotation_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Va
         "local_cost",
         "local_is_global",
         "det",
-    ])?;
-    let (mut rank1, mut local) = (Vec::new(), Vec::new());
-    println!(
-        "rotation averaging: {:>6} {:>8} {:>8}",
-        "sigma", "rank-1", "local"
-    );
-    for (si, &sigma) in sigmas.iter().enumerate() {
+    ];
+    let sweep = Sweep {
+        label: "rotation averaging".to_string(),
+        stem: "cayley_rotation_averaging",
+        title: format!("Planar rotation averaging (Cayley), {} rotations", a.m),
+        xlabel: "sigma [rad]",
+        sigmas: &sigmas,
+        trials,
+        header: &header,
+        flags: FLAGS,
+    };
+    let summary = sweep.run(&a.out, figures, |level, sigma, t| {
         let normal = rand_distr::Normal::new(0.0, sigma)?;
-        let (mut n_r1, mut n_loc) = (0, 0);
-        for t in 0..trials {
-            let mut rng = StdRng::seed_from_u64(a.seed ^ ((si as u64) << 32) ^ t as u64);
-            let truth = rng.random_range(-3.0..3.0);
-            let angles = (0..a.m)
-                .map(|_| pudq::wrap_angle(truth + cayley::cay(normal.sample(&mut rng))))
-                .collect();
-            let p = cayley::RotationAveraging {
-                angles,
-                weights: vec![1.0 / (sigma * sigma); a.m],
-            };
-            let best = p.brute_force(20_000)?;
-            let sdp = p.sdp_solve()?;
-            let loc =
-                p.local_solve(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))?;
-            let is_r1 = sdp.log_svr >= 5.0;
-            let is_glob = loc.cost <= best.cost * (1.0 + 1e-6);
-            n_r1 += usize::from(is_r1);
-            n_loc += usize::from(is_glob);
-            w.write_record([
-                sigma.to_string(),
-                t.to_string(),
-                num(sdp.log_svr),
-                is_r1.to_string(),
-                num(sdp.sdp_cost),
-                num(best.cost),
-                num(loc.cost),
-                is_glob.to_string(),
-                num(sdp.det),
-            ])?;
-        }
-        w.flush()?;
-        let (fr, fl) = (n_r1 as f64 / trials as f64, n_loc as f64 / trials as f64);
-        println!("rotation averaging: {sigma:>6} {fr:>8.2} {fl:>8.2}");
-        rank1.push((sigma, fr));
-        local.push((sigma, fl));
-    }
-    figures.extend(plots::study_chart(
-        &a.out,
-        "cayley_rotation_averaging",
-        (
-            &format!("Planar rotation averaging (Cayley), {} rotations", a.m),
-            "sigma [rad]",
-            "fraction of trials",
-        ),
-        vec![
-            ("SDP rank 1 (log SVR >= 5)".into(), rank1.clone()),
-            ("local solver reaches global minimum".into(), local.clone()),
-        ],
-        (true, false),
-    )?);
-    Ok(json!({
-        "csv": csv_path.display().to_string(),
-        "trials_per_sigma": trials,
-        "sigma": sigmas,
-        "rank1_fraction": rank1.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_global_fraction": local.iter().map(|p| p.1).collect::<Vec<_>>(),
-    }))
+        let mut rng = StdRng::seed_from_u64(a.seed ^ ((level as u64) << 32) ^ t as u64);
+        let truth = rng.random_range(-3.0..3.0);
+        let angles = (0..a.m)
+            .map(|_| pudq::wrap_angle(truth + cayley::cay(normal.sample(&mut rng))))
+            .collect();
+        let p = cayley::RotationAveraging {
+            angles,
+            weights: vec![1.0 / (sigma * sigma); a.m],
+        };
+        let best = p.brute_force(20_000)?;
+        let sdp = p.sdp_solve()?;
+        let loc = p.local_solve(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))?;
+        let is_r1 = sdp.log_svr >= 5.0;
+        let is_glob = loc.cost <= best.cost * (1.0 + 1e-6);
+        let record = vec![
+            sigma.to_string(),
+            t.to_string(),
+            num(sdp.log_svr),
+            is_r1.to_string(),
+            num(sdp.sdp_cost),
+            num(best.cost),
+            num(loc.cost),
+            is_glob.to_string(),
+            num(sdp.det),
+        ];
+        Ok((vec![is_r1, is_glob], record))
+    })?;
+    Ok(Value::Object(summary))
 }
 
 /// Figs. 5 and 6 analogue: planar pose averaging with and without the redundant constraints.
 fn pose_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    const FLAGS: &[Flag] = &[
+        Flag {
+            short: "redundant",
+            legend: "SDP rank 1, with redundant constraints",
+            key: "rank1_redundant",
+        },
+        Flag {
+            short: "plain",
+            legend: "SDP rank 1, without",
+            key: "rank1_plain",
+        },
+        Flag {
+            short: "local",
+            legend: "local solver reaches global minimum",
+            key: "local_global",
+        },
+    ];
     let sigmas = [0.05, 0.1, 0.3, 0.5, 1.0];
     let trials = a.trials.unwrap_or(if a.quick { 3 } else { 20 });
-    let csv_path = a.out.join("cayley_pose_averaging.csv");
-    let mut w = writer(&csv_path)?;
-    w.write_record([
+    let header = [
         "sigma",
         "trial",
         "log_svr_redundant",
@@ -258,93 +340,57 @@ fn pose_averaging(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value>
         "polished_cost",
         "local_cost",
         "local_is_global",
-    ])?;
-    let (mut p_all, mut p_none, mut p_local) = (Vec::new(), Vec::new(), Vec::new());
-    println!(
-        "pose averaging: {:>6} {:>10} {:>8} {:>8}",
-        "sigma", "redundant", "plain", "local"
-    );
-    for (si, &sigma) in sigmas.iter().enumerate() {
+    ];
+    let sweep = Sweep {
+        label: "pose averaging".to_string(),
+        stem: "cayley_pose_averaging",
+        title: format!("Planar pose averaging (Cayley), {} poses", a.m),
+        xlabel: "sigma",
+        sigmas: &sigmas,
+        trials,
+        header: &header,
+        flags: FLAGS,
+    };
+    let summary = sweep.run(&a.out, figures, |level, sigma, t| {
         let normal = rand_distr::Normal::new(0.0, sigma)?;
-        let (mut na, mut nn, mut nl) = (0, 0, 0);
-        for t in 0..trials {
-            let mut rng = StdRng::seed_from_u64(a.seed ^ 0x5eed ^ ((si as u64) << 32) ^ t as u64);
-            let truth = random_pose(&mut rng, 2.0);
-            let poses = (0..a.m)
-                .map(|_| {
-                    let xi = nalgebra::Vector3::new(
-                        normal.sample(&mut rng),
-                        normal.sample(&mut rng),
-                        normal.sample(&mut rng),
-                    );
-                    cayley::pose::cay_se2(&xi).inverse().compose(&truth)
-                })
-                .collect();
-            let wt = 1.0 / (sigma * sigma);
-            let p = cayley::pose::PoseAveraging {
-                poses,
-                w_rho: vec![wt; a.m],
-                w_phi: vec![wt; a.m],
-            };
-            let all = p.sdp_solve(Redundant::ALL)?;
-            let none = p.sdp_solve(Redundant::NONE)?;
-            let loc = p.local_solve(&random_pose(&mut rng, 3.0))?;
-            let is_glob = all.log_svr >= 5.0 && loc.cost <= all.polished.cost * (1.0 + 1e-6);
-            na += usize::from(all.log_svr >= 5.0);
-            nn += usize::from(none.log_svr >= 5.0);
-            nl += usize::from(is_glob);
-            w.write_record([
-                sigma.to_string(),
-                t.to_string(),
-                num(all.log_svr),
-                num(none.log_svr),
-                num(all.sdp_cost),
-                num(all.polished.cost),
-                num(loc.cost),
-                is_glob.to_string(),
-            ])?;
-        }
-        w.flush()?;
-        let f = |k: usize| k as f64 / trials as f64;
-        println!(
-            "pose averaging: {sigma:>6} {:>10.2} {:>8.2} {:>8.2}",
-            f(na),
-            f(nn),
-            f(nl)
-        );
-        p_all.push((sigma, f(na)));
-        p_none.push((sigma, f(nn)));
-        p_local.push((sigma, f(nl)));
-    }
-    figures.extend(plots::study_chart(
-        &a.out,
-        "cayley_pose_averaging",
-        (
-            &format!("Planar pose averaging (Cayley), {} poses", a.m),
-            "sigma",
-            "fraction of trials",
-        ),
-        vec![
-            (
-                "SDP rank 1, with redundant constraints".into(),
-                p_all.clone(),
-            ),
-            ("SDP rank 1, without".into(), p_none.clone()),
-            (
-                "local solver reaches global minimum".into(),
-                p_local.clone(),
-            ),
-        ],
-        (true, false),
-    )?);
-    Ok(json!({
-        "csv": csv_path.display().to_string(),
-        "trials_per_sigma": trials,
-        "sigma": sigmas,
-        "rank1_redundant": p_all.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "rank1_plain": p_none.iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_global": p_local.iter().map(|p| p.1).collect::<Vec<_>>(),
-    }))
+        let mut rng = StdRng::seed_from_u64(a.seed ^ 0x5eed ^ ((level as u64) << 32) ^ t as u64);
+        let truth = random_pose(&mut rng, 2.0);
+        let poses = (0..a.m)
+            .map(|_| {
+                let xi = nalgebra::Vector3::new(
+                    normal.sample(&mut rng),
+                    normal.sample(&mut rng),
+                    normal.sample(&mut rng),
+                );
+                cayley::pose::cay_se2(&xi).inverse().compose(&truth)
+            })
+            .collect();
+        let wt = 1.0 / (sigma * sigma);
+        let p = cayley::pose::PoseAveraging {
+            poses,
+            w_rho: vec![wt; a.m],
+            w_phi: vec![wt; a.m],
+        };
+        let all = p.sdp_solve(Redundant::ALL)?;
+        let none = p.sdp_solve(Redundant::NONE)?;
+        let loc = p.local_solve(&random_pose(&mut rng, 3.0))?;
+        let is_glob = all.log_svr >= 5.0 && loc.cost <= all.polished.cost * (1.0 + 1e-6);
+        let record = vec![
+            sigma.to_string(),
+            t.to_string(),
+            num(all.log_svr),
+            num(none.log_svr),
+            num(all.sdp_cost),
+            num(all.polished.cost),
+            num(loc.cost),
+            is_glob.to_string(),
+        ];
+        Ok((
+            vec![all.log_svr >= 5.0, none.log_svr >= 5.0, is_glob],
+            record,
+        ))
+    })?;
+    Ok(Value::Object(summary))
 }
 
 fn random_pose(rng: &mut StdRng, scale: f64) -> Pose2 {
@@ -356,14 +402,40 @@ fn random_pose(rng: &mut StdRng, scale: f64) -> Pose2 {
 }
 
 /// Fig. 9 analogue: discrete-time trajectory estimation (`k` poses, unary and odometry
-/// measurements), tightness with the redundant constraints and without (ablation), and how often a
-/// randomly initialized local solver converges at all and reaches the global minimum.
+/// measurements), tightness with all redundant constraints, with the paper's only and without
+/// (ablation), and how often a randomly started local solver converges at all and reaches the
+/// global minimum.
 fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
+    const FLAGS: &[Flag] = &[
+        Flag {
+            short: "redundant",
+            legend: "SDP rank 1, all redundant constraints",
+            key: "rank1_redundant",
+        },
+        Flag {
+            short: "paper",
+            legend: "SDP rank 1, the paper's (no relative norm)",
+            key: "rank1_paper",
+        },
+        Flag {
+            short: "plain",
+            legend: "SDP rank 1, none",
+            key: "rank1_plain",
+        },
+        Flag {
+            short: "converged",
+            legend: "local solver converges",
+            key: "local_converged",
+        },
+        Flag {
+            short: "global",
+            legend: "local solver reaches global minimum",
+            key: "local_global",
+        },
+    ];
     let sigmas = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
     let trials = a.trials.unwrap_or(if a.quick { 2 } else { 20 });
-    let csv_path = a.out.join("cayley_trajectory.csv");
-    let mut w = writer(&csv_path)?;
-    w.write_record([
+    let header = [
         "sigma",
         "trial",
         "poses",
@@ -379,124 +451,88 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         "local_is_global",
         "sdp_time_s",
         "local_time_s",
-    ])?;
-    let mut frac: [Vec<(f64, f64)>; 5] = Default::default();
+    ];
     let (mut sdp_times, mut local_times) = (Vec::new(), Vec::new());
     // Fig. 8 analogue: the first certified trial whose local solve is trapped (sigma, truth, unary
     // measurements, local, global).
     type Example = (f64, Vec<Pose2>, Vec<Pose2>, Vec<Pose2>, Vec<Pose2>);
     let mut example: Option<Example> = None;
-    println!(
-        "trajectory (K = {}): {:>6} {:>10} {:>8} {:>8} {:>10} {:>8}",
-        a.k, "sigma", "redundant", "paper", "plain", "converged", "global"
-    );
-    for (si, &sigma) in sigmas.iter().enumerate() {
-        let mut count = [0usize; 5];
-        for t in 0..trials {
-            let mut rng = StdRng::seed_from_u64(a.seed ^ 0x7a1 ^ ((si as u64) << 32) ^ t as u64);
-            let (g, truth) = trajectory(a.k, sigma, &mut rng);
-            let all = g.sdp_solve(Redundant::ALL, &SdpOptions::default())?;
-            let paper = g.sdp_solve(Redundant::PAPER, &SdpOptions::default())?;
-            let none = g.sdp_solve(Redundant::NONE, &SdpOptions::default())?;
-            // Random start: every true pose moved by N(0, spread^2) in x, y (m) and heading (rad).
-            // (Uniform headings trap the local solver on every trial at every sigma.)
-            let spread = rand_distr::Normal::new(0.0, a.init_spread)?;
-            let init: Vec<Pose2> = truth
-                .iter()
-                .map(|p| {
-                    Pose2::new(
-                        p.x + spread.sample(&mut rng),
-                        p.y + spread.sample(&mut rng),
-                        p.theta + spread.sample(&mut rng),
-                    )
-                })
-                .collect();
-            let loc = g.local_solve(&init)?;
-            let global = all.polished.solution.cost.min(loc.solution.cost);
-            let converged = loc.grad_norm <= 1e-6 * (1.0 + loc.solution.cost);
-            let is_glob = loc.solution.cost <= global * (1.0 + 1e-6);
-            let flags = [
-                all.log_svr >= 5.0,
-                paper.log_svr >= 5.0,
-                none.log_svr >= 5.0,
-                converged,
-                is_glob,
-            ];
-            for (c, f) in count.iter_mut().zip(flags) {
-                *c += usize::from(f);
-            }
-            sdp_times.push(all.sdp_time_s);
-            local_times.push(loc.time_s);
-            if example.is_none() && all.certified && !is_glob {
-                let unary = g
-                    .factors
-                    .iter()
-                    .filter(|f| matches!(f.attach, cayley::graph::Attach::Unary(_)))
-                    .map(|f| f.measurement)
-                    .collect();
-                example = Some((
-                    sigma,
-                    truth.clone(),
-                    unary,
-                    loc.solution.poses.clone(),
-                    all.polished.solution.poses.clone(),
-                ));
-            }
-            w.write_record([
-                sigma.to_string(),
-                t.to_string(),
-                a.k.to_string(),
-                num(all.log_svr),
-                num(paper.log_svr),
-                num(none.log_svr),
-                all.certified.to_string(),
-                num(all.relative_gap),
-                num(all.sdp_cost),
-                num(global),
-                num(loc.solution.cost),
-                converged.to_string(),
-                is_glob.to_string(),
-                num(all.sdp_time_s),
-                num(loc.time_s),
-            ])?;
-        }
-        w.flush()?;
-        let f = |k: usize| k as f64 / trials as f64;
-        println!(
-            "trajectory (K = {}): {sigma:>6} {:>10.2} {:>8.2} {:>8.2} {:>10.2} {:>8.2}",
-            a.k,
-            f(count[0]),
-            f(count[1]),
-            f(count[2]),
-            f(count[3]),
-            f(count[4])
-        );
-        for (s, c) in frac.iter_mut().zip(count) {
-            s.push((sigma, f(c)));
-        }
-    }
-    let names = [
-        "SDP rank 1, all redundant constraints",
-        "SDP rank 1, the paper's (no relative norm)",
-        "SDP rank 1, none",
-        "local solver converges",
-        "local solver reaches global minimum",
-    ];
-    figures.extend(plots::study_chart(
-        &a.out,
-        "cayley_trajectory",
-        (
-            &format!("Planar trajectory estimation (Cayley), K = {}", a.k),
-            "sigma",
-            "fraction of trials",
-        ),
-        names
+    let spread = rand_distr::Normal::new(0.0, a.init_spread)?;
+    let sweep = Sweep {
+        label: format!("trajectory (K = {})", a.k),
+        stem: "cayley_trajectory",
+        title: format!("Planar trajectory estimation (Cayley), K = {}", a.k),
+        xlabel: "sigma",
+        sigmas: &sigmas,
+        trials,
+        header: &header,
+        flags: FLAGS,
+    };
+    let mut summary = sweep.run(&a.out, figures, |level, sigma, t| {
+        let mut rng = StdRng::seed_from_u64(a.seed ^ 0x7a1 ^ ((level as u64) << 32) ^ t as u64);
+        let (g, truth) = trajectory(a.k, sigma, &mut rng);
+        let all = g.sdp_solve(Redundant::ALL, &SdpOptions::default())?;
+        let paper = g.sdp_solve(Redundant::PAPER, &SdpOptions::default())?;
+        let none = g.sdp_solve(Redundant::NONE, &SdpOptions::default())?;
+        // Random start: every true pose moved by N(0, spread^2) in x, y (m) and heading (rad).
+        // (Uniform headings trap the local solver on every trial at every sigma.)
+        let init: Vec<Pose2> = truth
             .iter()
-            .zip(&frac)
-            .map(|(n, s)| (n.to_string(), s.clone()))
-            .collect(),
-        (true, false),
-    )?);
+            .map(|p| {
+                Pose2::new(
+                    p.x + spread.sample(&mut rng),
+                    p.y + spread.sample(&mut rng),
+                    p.theta + spread.sample(&mut rng),
+                )
+            })
+            .collect();
+        let loc = g.local_solve(&init)?;
+        let global = all.polished.solution.cost.min(loc.solution.cost);
+        let converged = loc.grad_norm <= 1e-6 * (1.0 + loc.solution.cost);
+        let is_glob = loc.solution.cost <= global * (1.0 + 1e-6);
+        sdp_times.push(all.sdp_time_s);
+        local_times.push(loc.time_s);
+        if example.is_none() && all.certified && !is_glob {
+            let unary = g
+                .factors
+                .iter()
+                .filter(|f| matches!(f.attach, cayley::graph::Attach::Unary(_)))
+                .map(|f| f.measurement)
+                .collect();
+            example = Some((
+                sigma,
+                truth.clone(),
+                unary,
+                loc.solution.poses.clone(),
+                all.polished.solution.poses.clone(),
+            ));
+        }
+        let record = vec![
+            sigma.to_string(),
+            t.to_string(),
+            a.k.to_string(),
+            num(all.log_svr),
+            num(paper.log_svr),
+            num(none.log_svr),
+            all.certified.to_string(),
+            num(all.relative_gap),
+            num(all.sdp_cost),
+            num(global),
+            num(loc.solution.cost),
+            converged.to_string(),
+            is_glob.to_string(),
+            num(all.sdp_time_s),
+            num(loc.time_s),
+        ];
+        let flags = vec![
+            all.log_svr >= 5.0,
+            paper.log_svr >= 5.0,
+            none.log_svr >= 5.0,
+            converged,
+            is_glob,
+        ];
+        Ok((flags, record))
+    })?;
     if let Some((sigma, truth, unary, local, global)) = &example {
         let xy = |p: &[Pose2]| p.iter().map(|q| (q.x, q.y)).collect::<Vec<_>>();
         figures.extend(plots::study_chart(
@@ -520,21 +556,12 @@ fn trajectories(a: &CayleyStudyArgs, figures: &mut Vec<PathBuf>) -> Res<Value> {
         )?);
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    Ok(json!({
-        "csv": csv_path.display().to_string(),
-        "poses": a.k,
-        "init_spread": a.init_spread,
-        "trials_per_sigma": trials,
-        "sigma": sigmas,
-        "rank1_redundant": frac[0].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "rank1_paper": frac[1].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "rank1_plain": frac[2].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_converged": frac[3].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "local_global": frac[4].iter().map(|p| p.1).collect::<Vec<_>>(),
-        "example_sigma": example.as_ref().map(|e| e.0),
-        "mean_sdp_time_s": mean(&sdp_times),
-        "mean_local_time_s": mean(&local_times),
-    }))
+    summary.insert("poses".into(), json!(a.k));
+    summary.insert("init_spread".into(), json!(a.init_spread));
+    summary.insert("example_sigma".into(), json!(example.as_ref().map(|e| e.0)));
+    summary.insert("mean_sdp_time_s".into(), json!(mean(&sdp_times)));
+    summary.insert("mean_local_time_s".into(), json!(mean(&local_times)));
+    Ok(Value::Object(summary))
 }
 
 /// One certified induced subgraph, compared with PUDQ-RTR.

@@ -426,16 +426,18 @@ fn print_iteration(i: &rtr::IterInfo) -> bool {
     true
 }
 
+/// A number for a CSV field: non-finite values are written as empty fields, so no NaN reaches a file.
+pub(crate) fn csv_num(v: f64) -> String {
+    if v.is_finite() {
+        v.to_string()
+    } else {
+        String::new()
+    }
+}
+
 fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
     use std::io::Write;
-    // Non-finite values (a NonFinite stop) are written as empty fields: no NaN reaches a file.
-    let num = |v: f64| {
-        if v.is_finite() {
-            v.to_string()
-        } else {
-            String::new()
-        }
-    };
+    let num = csv_num;
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         w,
@@ -615,12 +617,12 @@ fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
         r.sdp_time_s,
         p.time_s
     );
-    let num = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
+    // serde_json writes a non-finite number as null.
     let mut summary = json!({
         "solver": "cayley-sdp", "objective": "cayley", "iterations": r.sdp_iterations,
-        "inner_iterations": p.iterations, "cost": num(p.solution.cost), "sdp_value": num(r.sdp_cost),
-        "grad_norm": num(p.grad_norm), "time_s": time_s, "init_s": init_s, "stop": r.status,
-        "certified": r.certified, "log_svr": num(r.log_svr), "relative_gap": num(r.relative_gap),
+        "inner_iterations": p.iterations, "cost": p.solution.cost, "sdp_value": r.sdp_cost,
+        "grad_norm": p.grad_norm, "time_s": time_s, "init_s": init_s, "stop": r.status,
+        "certified": r.certified, "log_svr": r.log_svr, "relative_gap": r.relative_gap,
         "lifted_size": r.lifted_size, "constraints": r.num_constraints,
     });
     let poses = &p.solution.poses;
