@@ -1,0 +1,113 @@
+//! `pgo generate`: a ground truth and noisy trials with Wishart covariances, plus `manifest.json`.
+
+use crate::CmdResult;
+use clap::Args;
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `pgo generate`.
+#[derive(Args)]
+pub(crate) struct GenerateArgs {
+    /// Ground truth: a preset (grid1000, manhattan, city) or a g2o file whose vertices are the truth.
+    #[arg(long)]
+    graph: String,
+    /// Number of poses for the manhattan and city presets (defaults: 3500 and 10000).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Comma-separated noise levels sigma_w.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2])]
+    sigma_w: Vec<f64>,
+    /// Trials per noise level.
+    #[arg(long, default_value_t = 1)]
+    trials: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Noise model: euclidean (matches the published files) or lie (eq. 8).
+    #[arg(long, default_value = "euclidean", value_parser = parse_noise)]
+    noise: datagen::NoiseModel,
+    /// Wishart scale: per-dof (matches the published files) or raw (the paper's text).
+    #[arg(long, default_value = "per-dof", value_parser = parse_scale)]
+    wishart: datagen::WishartScale,
+    /// Dataset name in the file names (default: Grid1000, M3500, city10000, or the file's stem).
+    #[arg(long)]
+    name: Option<String>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_noise(s: &str) -> Result<datagen::NoiseModel, String> {
+    s.parse()
+}
+fn parse_scale(s: &str) -> Result<datagen::WishartScale, String> {
+    s.parse()
+}
+pub(crate) fn run(a: GenerateArgs) -> CmdResult {
+    let t = Instant::now();
+    let (source, default_name) = match a.graph.as_str() {
+        "grid1000" => {
+            let mut g = datagen::truth::GridWorld::grid1000();
+            g.n = a.n.unwrap_or(1000);
+            (
+                datagen::GraphSource::Preset(g),
+                if a.n.is_none() {
+                    "Grid1000".to_string()
+                } else {
+                    format!("Grid{}", a.n.unwrap_or(1000))
+                },
+            )
+        }
+        "manhattan" => {
+            let n = a.n.unwrap_or(3500);
+            (
+                datagen::GraphSource::Preset(datagen::truth::GridWorld::manhattan(n)),
+                format!("M{n}"),
+            )
+        }
+        "city" => {
+            let n = a.n.unwrap_or(10000);
+            (
+                datagen::GraphSource::Preset(datagen::truth::GridWorld::city(n)),
+                format!("city{n}"),
+            )
+        }
+        file => {
+            let p = PathBuf::from(file);
+            if !p.is_file() {
+                return Err(format!(
+                    "--graph {file}: not a preset (grid1000, manhattan, city) nor a file"
+                )
+                .into());
+            }
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().replace("_ground_truth", ""))
+                .unwrap_or_default();
+            (datagen::GraphSource::File(p), stem)
+        }
+    };
+    let spec = datagen::GenerateSpec {
+        source,
+        name: a.name.clone().unwrap_or(default_name),
+        sigma_w: a.sigma_w.clone(),
+        trials: a.trials,
+        seed: a.seed,
+        scale: a.wishart,
+        model: a.noise,
+        out: a.out.clone(),
+    };
+    let written = datagen::generate(&spec)?;
+    for w in &written {
+        println!("wrote {}", w.display());
+    }
+    Ok(json!({
+        "name": spec.name,
+        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "trials": written.len().saturating_sub(2),
+        "seed": a.seed,
+        "generator_version": datagen::GENERATOR_VERSION,
+        "time_s": t.elapsed().as_secs_f64(),
+    }))
+}

@@ -1,0 +1,50 @@
+//! `pgo init`: an initial estimate (chordal, odometry, random) written as g2o.
+
+use crate::solve::parse_init;
+use crate::{CmdResult, ReadArgs, read};
+use clap::Args;
+use posegraph::InitMethod;
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `pgo init`.
+#[derive(Args)]
+pub(crate) struct InitArgs {
+    /// Initialization method.
+    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    method: InitMethod,
+    /// Seed of the random initialization.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Input pose graph (g2o / TORO).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output g2o file with the initial poses.
+    #[arg(long)]
+    output: PathBuf,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+pub(crate) fn run(a: InitArgs) -> CmdResult {
+    let g = read(&a.input, &a.read, true)?;
+    let t = Instant::now();
+    let poses = posegraph::initialize(&g, a.method, a.seed)?;
+    let time_s = t.elapsed().as_secs_f64();
+    posegraph::write_g2o(&g.with_poses(&poses), &a.output)?;
+    println!(
+        "{} initialization of {} ({} vertices) in {:.4} s -> {}",
+        a.method.name(),
+        a.input.display(),
+        g.num_vertices(),
+        time_s,
+        a.output.display()
+    );
+    Ok(json!({
+        "method": a.method.name(),
+        "vertices": g.num_vertices(),
+        "edges": g.num_edges(),
+        "time_s": time_s,
+        "output": a.output.display().to_string(),
+    }))
+}

@@ -1,0 +1,432 @@
+//! `pgo solve`: one solver on one graph, the estimate as g2o, a per-iteration trace, and the truth's
+//! metrics.
+
+use crate::evaluate::metrics;
+use crate::{CmdResult, ReadArgs, csv_num, read};
+use clap::Args;
+use posegraph::{InitMethod, PoseGraph};
+use pudq_pgo::{InformationModel, PgoSettings, Preconditioner};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `pgo solve`.
+#[derive(Args)]
+pub(crate) struct SolveArgs {
+    /// Solver.
+    #[arg(long, default_value = "pudq-rtr", value_parser = clap::builder::PossibleValuesParser::new(SOLVERS))]
+    solver: String,
+    /// Input pose graph (g2o / TORO).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output g2o file with the estimate.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Initialization (`file` = the VERTEX poses of the input).
+    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    init: InitMethod,
+    /// Seed of the random initialization.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// How the stored information matrices are read: se2 or euclidean (pudq-rtr, lm-se2), isotropic
+    /// (lm-se2: SE-Sync's weights).
+    #[arg(long, default_value = "se2")]
+    information: String,
+    /// lm-se2 only: lm (Levenberg-Marquardt) or gn (Gauss-Newton).
+    #[arg(long, default_value = "lm")]
+    lm_method: String,
+    /// tCG preconditioner (`none` is the paper's unpreconditioned method).
+    #[arg(long, default_value = "cholesky", value_parser = parse_preconditioner)]
+    preconditioner: Preconditioner,
+    /// Gradient-norm tolerance eps_g.
+    #[arg(long, default_value_t = 1e-2)]
+    grad_tol: f64,
+    /// Maximum outer iterations.
+    #[arg(long, default_value_t = 1000)]
+    max_iterations: usize,
+    /// Wall-clock limit of the solve, in seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Ground truth (g2o): adds rpe_l, rpe_e and ate of the estimate to the summary.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Write the per-iteration trace (CSV) here.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Print one line per outer iteration.
+    #[arg(long)]
+    verbose: bool,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+/// The `pgo solve --solver` names. `cayley-sdp` (the Cayley-map relaxation of `crates/cayley`)
+/// minimizes a different objective and is practical only up to ~100-150 poses.
+pub(crate) const SOLVERS: [&str; 6] = [
+    "pudq-rtr",
+    "sesync",
+    "cartan-sync",
+    "sdp-exact",
+    "lm-se2",
+    "cayley-sdp",
+];
+
+/// Largest graph `cayley-sdp` accepts (clarabel needs minutes beyond ~150 poses).
+const CAYLEY_MAX_POSES: usize = 1000;
+
+pub(crate) fn parse_init(s: &str) -> Result<InitMethod, String> {
+    s.parse()
+}
+fn parse_preconditioner(s: &str) -> Result<Preconditioner, String> {
+    s.parse()
+}
+/// Prints one manopt-style line per outer iteration.
+pub(crate) fn print_iteration(i: &rtr::IterInfo) -> bool {
+    if i.k == 0 {
+        println!(
+            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  radius {:.3e}",
+            0, i.cost, i.grad_norm, i.radius
+        );
+    } else {
+        println!(
+            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  {}  rho {:+.3e}  radius {:.3e}  inner {:>4}  {:?}",
+            i.k,
+            i.cost,
+            i.grad_norm,
+            if i.accepted { "acc" } else { "REJ" },
+            i.rho,
+            i.radius,
+            i.inner_iterations,
+            i.tcg_stop.expect("set after iteration 0")
+        );
+    }
+    true
+}
+
+fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
+    use std::io::Write;
+    let num = csv_num;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        w,
+        "k,time_s,cost,grad_norm,radius,rho,accepted,inner_iterations,tcg_stop"
+    )?;
+    for h in history {
+        let stop = h.tcg_stop.map(|s| format!("{s:?}")).unwrap_or_default();
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{},{},{}",
+            h.k,
+            h.time_s,
+            num(h.cost),
+            num(h.grad_norm),
+            num(h.radius),
+            num(h.rho),
+            h.accepted,
+            h.inner_iterations,
+            stop
+        )?;
+    }
+    w.flush()
+}
+
+fn add_truth_metrics(
+    a: &SolveArgs,
+    g: &PoseGraph,
+    poses: &[pudq::Pose2],
+    summary: &mut serde_json::Value,
+) -> Result<(), Box<dyn std::error::Error>> {
+    if let Some(tp) = &a.truth {
+        let truth = read(tp, &a.read, false)?;
+        let (m, _) = metrics(&g.with_poses(poses), &truth)?;
+        println!(
+            "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+            tp.display(),
+            m.rpe_l,
+            m.rpe_e,
+            m.ate
+        );
+        summary["rpe_l"] = json!(m.rpe_l);
+        summary["rpe_e"] = json!(m.rpe_e);
+        summary["ate"] = json!(m.ate);
+    }
+    Ok(())
+}
+
+fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    let (poses, mut summary) = if a.solver == "sdp-exact" {
+        let r = sesync::sdp::solve_sdp(g)?;
+        println!(
+            "{}: exact SDP (clarabel): status {}, value {:.10e}, rounded cost {:.10e}, eigenvalues of Z: {:.3e} {:.3e} {:.3e}, {:.3} s",
+            a.input.display(),
+            r.status,
+            r.value,
+            r.rounded_cost,
+            r.z_eigenvalues[0],
+            r.z_eigenvalues[1],
+            r.z_eigenvalues.get(2).copied().unwrap_or(0.0),
+            r.time_s
+        );
+        let summary = json!({
+            "solver": "sdp-exact", "iterations": r.iterations, "inner_iterations": 0,
+            "cost": r.rounded_cost, "sdp_value": r.value, "grad_norm": null, "time_s": r.time_s,
+            "stop": r.status, "certified": r.rank_two && (r.solved || r.status == "AlmostSolved"),
+            "raw_sdp_value": r.raw_value, "dual_value": r.dual_value,
+            "lambda_min": null, "rank": 2,
+        });
+        (r.poses, summary)
+    } else {
+        let form = if a.solver == "sesync" {
+            sesync::Formulation::Simplified
+        } else {
+            sesync::Formulation::Explicit
+        };
+        let mut s = sesync::SyncSettings::default();
+        s.rtr.grad_tol = a.grad_tol;
+        s.time_limit = a.time_limit;
+        let r = sesync::solve(g, form, &s)?;
+        if a.verbose {
+            for (rank, h) in &r.histories {
+                println!("rank {rank}:");
+                for i in h {
+                    print_iteration(i);
+                }
+            }
+        }
+        let t = &r.time;
+        println!(
+            "{}: {} staircase: {} at rank {}, lambda_min {:.3e}, SDP value {:.10e}, rounded cost {:.10e}, relative gap bound {:.3e}; {} iterations, {} inner; {:.3} s (data {:.3}, init {:.3}, staircase {:.3}, certification {:.3}, rounding {:.3})",
+            a.input.display(),
+            a.solver,
+            r.outcome.name(),
+            r.rank,
+            r.lambda_min,
+            r.sdp_value,
+            r.rounded_cost,
+            r.relative_gap,
+            r.iterations,
+            r.inner_iterations,
+            t.total,
+            t.data,
+            t.init,
+            t.staircase,
+            t.certification,
+            t.rounding
+        );
+        if let Some(trace) = &a.trace {
+            // One trace over all ranks, iterations numbered consecutively.
+            let mut all = Vec::new();
+            for (_, h) in &r.histories {
+                let base = all.len();
+                all.extend(h.iter().map(|i| rtr::IterInfo {
+                    k: base + i.k,
+                    ..i.clone()
+                }));
+            }
+            write_trace(trace, &all).map_err(|e| format!("{}: {e}", trace.display()))?;
+        }
+        let last = r.histories.last().and_then(|(_, h)| h.last());
+        let summary = json!({
+            "solver": a.solver, "iterations": r.iterations, "inner_iterations": r.inner_iterations,
+            "cost": r.rounded_cost, "sdp_value": r.sdp_value, "grad_norm": last.map(|i| i.grad_norm),
+            "time_s": t.total, "stop": r.outcome.name(), "certified": r.certified,
+            "lambda_min": r.lambda_min, "rank": r.rank, "relative_gap": r.relative_gap,
+            "lower_bound": r.lower_bound,
+            "time_split": {"data": t.data, "init": t.init, "staircase": t.staircase, "certification": t.certification, "rounding": t.rounding},
+        });
+        (r.poses, summary)
+    };
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&poses), out)?;
+    }
+    add_truth_metrics(a, g, &poses, &mut summary)?;
+    Ok(summary)
+}
+
+/// The Cayley-map SDP (Sec. 4 of the second paper, planar): certified global minimum of the Cayley
+/// objective with the file's information matrices, anchored at the initialization's anchor pose.
+fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    if g.num_vertices() > CAYLEY_MAX_POSES {
+        return Err(format!(
+            "{}: {} poses; cayley-sdp is practical up to ~100-150 poses (results/cayley_timing.csv) and refuses more than {CAYLEY_MAX_POSES}: use --solver pudq-rtr",
+            a.input.display(),
+            g.num_vertices()
+        )
+        .into());
+    }
+    let t = Instant::now();
+    let init = posegraph::initialize(g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let cg = cayley::graph::CayleyGraph::from_pose_graph(g, init[g.anchor()]);
+    let opts = cayley::SdpOptions {
+        time_limit: a.time_limit,
+        ..Default::default()
+    };
+    let r = cg.sdp_solve(cayley::pose::Redundant::ALL, &opts)?;
+    let time_s = t.elapsed().as_secs_f64();
+    let p = &r.polished;
+    println!(
+        "{}: Cayley SDP (clarabel): status {}, log SVR {:.2}, SDP value {:.10e}, polished cost {:.10e}, gap {:.2e}, {}; lifted side {}, {} constraints; {:.3} s (init {:.3}, SDP {:.3}, polish {:.3})",
+        a.input.display(),
+        r.status,
+        r.log_svr,
+        r.sdp_cost,
+        p.solution.cost,
+        r.relative_gap,
+        if r.certified {
+            "certified global minimum"
+        } else {
+            "NOT certified"
+        },
+        r.lifted_size,
+        r.num_constraints,
+        time_s,
+        init_s,
+        r.sdp_time_s,
+        p.time_s
+    );
+    // serde_json writes a non-finite number as null.
+    let mut summary = json!({
+        "solver": "cayley-sdp", "objective": "cayley", "iterations": r.sdp_iterations,
+        "inner_iterations": p.iterations, "cost": p.solution.cost, "sdp_value": r.sdp_cost,
+        "grad_norm": p.grad_norm, "time_s": time_s, "init_s": init_s, "stop": r.status,
+        "certified": r.certified, "log_svr": r.log_svr, "relative_gap": r.relative_gap,
+        "lifted_size": r.lifted_size, "constraints": r.num_constraints,
+    });
+    let poses = &p.solution.poses;
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(poses), out)?;
+    }
+    add_truth_metrics(a, g, poses, &mut summary)?;
+    Ok(summary)
+}
+
+fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+    let t = Instant::now();
+    let init = posegraph::initialize(g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let method = match a.lm_method.as_str() {
+        "lm" => lm::Method::LevenbergMarquardt,
+        "gn" => lm::Method::GaussNewton,
+        other => return Err(format!("unknown --lm-method '{other}' (expected lm or gn)").into()),
+    };
+    let s = lm::LmSettings {
+        method,
+        weights: a.information.parse()?,
+        grad_tol: a.grad_tol,
+        max_iterations: a.max_iterations.min(100_000),
+        ..Default::default()
+    };
+    let mut printer = print_iteration;
+    let mut silent = rtr::Silent;
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let r = lm::solve(g, &init, &s, observer)?;
+    let p = &r.profile;
+    println!(
+        "{}: {} init {:.4} s; lm-se2 ({} information, {}): {} iterations, {} factorizations, cost {:.10e}, |grad| {:.3e}, {:.4} s (symbolic {:.4}, linearize {:.4}, factor {:.4}, solve {:.4}, evaluate {:.4}), stop: {}",
+        a.input.display(),
+        a.init.name(),
+        init_s,
+        a.information,
+        a.lm_method,
+        r.report.iterations,
+        r.factorizations,
+        r.report.cost,
+        r.report.grad_norm,
+        p.total,
+        p.symbolic,
+        p.linearize,
+        p.factor,
+        p.solve,
+        p.evaluate,
+        r.report.stop.name()
+    );
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&r.poses), out)?;
+    }
+    if let Some(trace) = &a.trace {
+        write_trace(trace, &r.report.history).map_err(|e| format!("{}: {e}", trace.display()))?;
+    }
+    let mut summary = json!({
+        "solver": "lm-se2", "iterations": r.report.iterations, "inner_iterations": r.factorizations,
+        "cost": r.report.cost, "grad_norm": r.report.grad_norm, "time_s": p.total, "stop": r.report.stop.name(),
+        "init": a.init.name(), "init_time_s": init_s, "information": a.information, "method": a.lm_method,
+        "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
+    });
+    add_truth_metrics(a, g, &r.poses, &mut summary)?;
+    Ok(summary)
+}
+
+pub(crate) fn run(a: SolveArgs) -> CmdResult {
+    let g = read(&a.input, &a.read, true)?;
+    if a.solver == "lm-se2" {
+        return solve_lm(&a, &g);
+    }
+    if a.solver == "cayley-sdp" {
+        return solve_cayley(&a, &g);
+    }
+    if a.solver != "pudq-rtr" {
+        return solve_sync(&a, &g);
+    }
+    let information: InformationModel = a.information.parse()?;
+    let t = Instant::now();
+    let init = posegraph::initialize(&g, a.init, a.seed)?;
+    let init_s = t.elapsed().as_secs_f64();
+    let settings = PgoSettings {
+        rtr: rtr::Settings {
+            grad_tol: a.grad_tol,
+            max_iterations: a.max_iterations,
+            time_limit: a.time_limit,
+            ..Default::default()
+        },
+        information,
+        preconditioner: a.preconditioner,
+    };
+    let mut printer = print_iteration;
+    let mut silent = rtr::Silent;
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let result = pudq_pgo::solve(&g, &init, &settings, observer)?;
+    let r = &result.report;
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&result.poses), out)?;
+    }
+    if let Some(trace) = &a.trace {
+        write_trace(trace, &r.history).map_err(|e| format!("{}: {e}", trace.display()))?;
+    }
+    println!(
+        "{}: {} init {:.4} s; pudq-rtr ({} information, {} preconditioner): {} iterations, {} inner, cost {:.10e}, |grad| {:.3e}, {:.4} s, stop: {}",
+        a.input.display(),
+        a.init.name(),
+        init_s,
+        information.name(),
+        a.preconditioner.name(),
+        r.iterations,
+        r.inner_iterations,
+        r.cost,
+        r.grad_norm,
+        result.time_s,
+        r.stop.name()
+    );
+    if result.cholesky_failures > 0 {
+        eprintln!(
+            "warning: the Cholesky preconditioner failed {} time(s); Jacobi was used there",
+            result.cholesky_failures
+        );
+    }
+    let mut summary = json!({
+        "solver": "pudq-rtr",
+        "iterations": r.iterations,
+        "inner_iterations": r.inner_iterations,
+        "cost": r.cost,
+        "grad_norm": r.grad_norm,
+        "time_s": result.time_s,
+        "setup_time_s": result.setup_time_s,
+        "stop": r.stop.name(),
+        "init": a.init.name(),
+        "init_time_s": init_s,
+        "information": information.name(),
+        "preconditioner": a.preconditioner.name(),
+    });
+    add_truth_metrics(&a, &g, &result.poses, &mut summary)?;
+    Ok(summary)
+}
