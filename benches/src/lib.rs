@@ -25,5 +25,5 @@ pub fn load(name: &str) -> PoseGraph {
         scale: datagen::WishartScale::PerDof,
         model: datagen::NoiseModel::Euclidean,
     };
-    datagen::noisy_trial(&truth, &opts, &mut datagen::rng(trial as u64))
+    datagen::noisy_trial(&truth, &opts, &mut datagen::rng(trial as u64)).expect("representable noise")
 }

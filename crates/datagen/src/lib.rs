@@ -102,44 +102,51 @@ pub fn sample_sigma_w(rng: &mut Rng) -> Matrix3<f64> {
 
 /// `W_3(scale, n)` by the Bartlett decomposition: `L A A^T L^T` with `L = chol(scale)`, `A` lower
 /// triangular, `A_kk = sqrt(chi^2(n - k))` (k = 0, 1, 2), `A_kl ~ N(0, 1)` below the diagonal.
-pub fn sample_wishart(rng: &mut Rng, scale: &Matrix3<f64>, n: usize) -> Matrix3<f64> {
-    let l = nalgebra::Cholesky::new(*scale)
-        .expect("Wishart scale must be positive definite")
-        .l();
+/// `None` if `scale` is not positive definite in floating point or `n < 3`.
+pub fn sample_wishart(rng: &mut Rng, scale: &Matrix3<f64>, n: usize) -> Option<Matrix3<f64>> {
+    let l = nalgebra::Cholesky::new(*scale)?.l();
     let mut a = Matrix3::zeros();
     for k in 0..3 {
-        let chi = ChiSquared::new((n - k) as f64).expect("dof > 0");
+        let chi = ChiSquared::new(n.checked_sub(k).filter(|&d| d > 0)? as f64).ok()?;
         a[(k, k)] = chi.sample(rng).sqrt();
         for c in 0..k {
             a[(k, c)] = StandardNormal.sample(rng);
         }
     }
     let la = l * a;
-    la * la.transpose()
+    Some(la * la.transpose())
 }
 
-/// One edge covariance (PUDQ tangent) for noise level `sigma_w`.
-pub fn sample_covariance(rng: &mut Rng, sigma_w: f64, scale: WishartScale) -> Matrix3<f64> {
+/// One edge covariance (PUDQ tangent) for noise level `sigma_w`; `None` if it is not representable
+/// (see [`SIGMA_W_RANGE`]).
+pub fn sample_covariance(
+    rng: &mut Rng,
+    sigma_w: f64,
+    scale: WishartScale,
+) -> Option<Matrix3<f64>> {
     let sw = sample_sigma_w(rng);
-    let w = sample_wishart(rng, &(sw * sigma_w), WISHART_DOF);
-    match scale {
+    let w = sample_wishart(rng, &(sw * sigma_w), WISHART_DOF)?;
+    Some(match scale {
         WishartScale::PerDof => w / WISHART_DOF as f64,
         WishartScale::Raw => w,
-    }
+    })
 }
 
-/// A standard normal 3-vector mapped by `chol(cov)`.
-pub fn sample_gaussian(rng: &mut Rng, cov: &Matrix3<f64>) -> Vector3<f64> {
-    let l = nalgebra::Cholesky::new(*cov)
-        .expect("covariance must be positive definite")
-        .l();
+/// A standard normal 3-vector mapped by `chol(cov)`; `None` if `cov` is not positive definite.
+pub fn sample_gaussian(rng: &mut Rng, cov: &Matrix3<f64>) -> Option<Vector3<f64>> {
+    let l = nalgebra::Cholesky::new(*cov)?.l();
     let z = Vector3::new(
         StandardNormal.sample(rng),
         StandardNormal.sample(rng),
         StandardNormal.sample(rng),
     );
-    l * z
+    Some(l * z)
 }
+
+/// The noise levels `sigma_w` the generator accepts. Covariances scale with `sigma_w` and
+/// information with `1 / sigma_w`; far outside this range their products under- or overflow double
+/// precision (the Wishart Cholesky fails below ~1e-160, the information overflows above ~1e150).
+pub const SIGMA_W_RANGE: (f64, f64) = (1e-100, 1e100);
 
 /// Noise options.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -153,36 +160,56 @@ pub struct NoiseOptions {
 }
 
 /// A noisy trial of a ground-truth graph: perturbed measurements, their se(2) information, and the
-/// odometry-composed vertex values. Edges keep the ground truth's order.
-pub fn noisy_trial(truth: &PoseGraph, opts: &NoiseOptions, rng: &mut Rng) -> PoseGraph {
+/// odometry-composed vertex values. Edges keep the ground truth's order. An error (never a panic or a
+/// non-finite number in the output) when a covariance or information of this `sigma_w` is not
+/// representable, or the truth's poses are not finite.
+pub fn noisy_trial(
+    truth: &PoseGraph,
+    opts: &NoiseOptions,
+    rng: &mut Rng,
+) -> Result<PoseGraph, GenError> {
     let b = b_matrix();
     let poses = truth.poses();
-    let edges: Vec<Edge> = truth
-        .edges
-        .iter()
-        .map(|e| {
-            let z_true = poses[e.i].between(&poses[e.j]);
-            let sigma_p = sample_covariance(rng, opts.sigma_w, opts.scale);
-            let sigma_s = 4.0 * b.transpose() * sigma_p * b;
-            let measurement = match opts.model {
-                NoiseModel::Lie => {
-                    let eta = sample_gaussian(rng, &sigma_p);
-                    Pudq::from_pose(&z_true).compose(&Pudq::exp(&eta)).to_pose()
-                }
-                NoiseModel::Euclidean => {
-                    let v = sample_gaussian(rng, &sigma_s);
-                    z_true.compose(&Pose2::new(v[0], v[1], v[2]))
-                }
-            };
-            let info = sigma_s.try_inverse().expect("positive definite");
-            Edge {
-                i: e.i,
-                j: e.j,
-                measurement,
-                information: 0.5 * (info + info.transpose()),
+    let unrepresentable = |k: usize, what: &str| {
+        GenError::Invalid(format!(
+            "sigma_w = {:e}: edge {k}'s {what} is not representable in double precision (use \
+             sigma_w in [{:e}, {:e}])",
+            opts.sigma_w, SIGMA_W_RANGE.0, SIGMA_W_RANGE.1
+        ))
+    };
+    let mut edges = Vec::with_capacity(truth.edges.len());
+    for (k, e) in truth.edges.iter().enumerate() {
+        let z_true = poses[e.i].between(&poses[e.j]);
+        let sigma_p = sample_covariance(rng, opts.sigma_w, opts.scale)
+            .ok_or_else(|| unrepresentable(k, "Wishart covariance"))?;
+        let sigma_s = 4.0 * b.transpose() * sigma_p * b;
+        let measurement = match opts.model {
+            NoiseModel::Lie => {
+                let eta = sample_gaussian(rng, &sigma_p)
+                    .ok_or_else(|| unrepresentable(k, "covariance"))?;
+                Pudq::from_pose(&z_true).compose(&Pudq::exp(&eta)).to_pose()
             }
-        })
-        .collect();
+            NoiseModel::Euclidean => {
+                let v = sample_gaussian(rng, &sigma_s)
+                    .ok_or_else(|| unrepresentable(k, "covariance"))?;
+                z_true.compose(&Pose2::new(v[0], v[1], v[2]))
+            }
+        };
+        let info = sigma_s
+            .try_inverse()
+            .map(|i| 0.5 * (i + i.transpose()))
+            .filter(|i| posegraph::io::check_information(i).is_ok() && i.iter().all(|x| x.is_finite()))
+            .ok_or_else(|| unrepresentable(k, "information"))?;
+        if !measurement.is_finite() {
+            return Err(unrepresentable(k, "measurement"));
+        }
+        edges.push(Edge {
+            i: e.i,
+            j: e.j,
+            measurement,
+            information: info,
+        });
+    }
     let mut g = PoseGraph {
         vertices: truth.vertices.clone(),
         edges,
@@ -193,7 +220,7 @@ pub fn noisy_trial(truth: &PoseGraph, opts: &NoiseOptions, rng: &mut Rng) -> Pos
     for (v, p) in g.vertices.iter_mut().zip(odo) {
         v.pose = p;
     }
-    g
+    Ok(g)
 }
 
 /// Statistics used to compare generated and published trials.
@@ -285,10 +312,14 @@ fn trial_seed(seed: u64, k: usize) -> u64 {
 /// Generates the ground truth and the noisy trials; merges their entries into `manifest.json`.
 /// Returns the paths written.
 pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError> {
-    if spec.sigma_w.is_empty() || spec.sigma_w.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-        return Err(GenError::Invalid(
-            "sigma_w values must be finite and > 0".into(),
-        ));
+    let (lo, hi) = SIGMA_W_RANGE;
+    if let Some(s) = spec.sigma_w.iter().find(|s| !(lo..=hi).contains(*s)) {
+        return Err(GenError::Invalid(format!(
+            "sigma_w = {s:e} is outside the supported range [{lo:e}, {hi:e}]"
+        )));
+    }
+    if spec.sigma_w.is_empty() {
+        return Err(GenError::Invalid("give at least one sigma_w".into()));
     }
     if spec.trials == 0 {
         return Err(GenError::Invalid("--trials must be at least 1".into()));
@@ -296,10 +327,18 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
     std::fs::create_dir_all(&spec.out)
         .map_err(|e| GenError::Io(format!("{}: {e}", spec.out.display())))?;
     let truth = match &spec.source {
-        GraphSource::Preset(p) => p.generate(&mut rng(spec.seed)),
+        GraphSource::Preset(p) => {
+            if p.n < 2 {
+                return Err(GenError::Invalid(format!(
+                    "--n {}: a pose graph needs at least 2 poses",
+                    p.n
+                )));
+            }
+            p.generate(&mut rng(spec.seed))
+        }
         GraphSource::File(path) => {
             let mut g = posegraph::read_g2o(path, &Default::default())?;
-            let poses = g.poses();
+            let poses = g.declared_poses(&path.display().to_string())?;
             for e in g.edges.iter_mut() {
                 e.measurement = poses[e.i].between(&poses[e.j]);
             }
@@ -325,7 +364,7 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
                 scale: spec.scale,
                 model: spec.model,
             };
-            let g = noisy_trial(&truth, &opts, &mut rng(seed));
+            let g = noisy_trial(&truth, &opts, &mut rng(seed))?;
             let path = spec.out.join(format!("{}_{k}.g2o", spec.name));
             posegraph::write_g2o(&g, &path)?;
             written.push(path);

@@ -13,13 +13,13 @@ fn wishart_mean_and_whitened_noise_statistics() {
     let mut mean = Matrix3::zeros();
     let (mut chi_lie, mut chi_euc) = (0.0, 0.0);
     for _ in 0..n {
-        let c = sample_covariance(&mut r, sigma_w, WishartScale::PerDof);
+        let c = sample_covariance(&mut r, sigma_w, WishartScale::PerDof).unwrap();
         mean += c;
-        let eta = sample_gaussian(&mut r, &c);
+        let eta = sample_gaussian(&mut r, &c).unwrap();
         chi_lie += (eta.transpose() * c.try_inverse().unwrap() * eta)[0];
         let b = b_matrix();
         let cs = 4.0 * b.transpose() * c * b;
-        let v = sample_gaussian(&mut r, &cs);
+        let v = sample_gaussian(&mut r, &cs).unwrap();
         chi_euc += (v.transpose() * cs.try_inverse().unwrap() * v)[0];
     }
     mean /= n as f64;
@@ -46,7 +46,7 @@ fn wishart_mean_and_whitened_noise_statistics() {
     // The raw convention is 10x larger.
     let mut raw = Matrix3::zeros();
     for _ in 0..n {
-        raw += sample_covariance(&mut r, sigma_w, WishartScale::Raw);
+        raw += sample_covariance(&mut r, sigma_w, WishartScale::Raw).unwrap();
     }
     raw /= n as f64;
     assert!((raw[(0, 0)] / expected[(0, 0)] - 10.0).abs() < 0.3);
@@ -67,7 +67,7 @@ fn generated_trials_match_published_statistics() {
                 scale: WishartScale::PerDof,
                 model: NoiseModel::Euclidean,
             };
-            let gen_g = noisy_trial(&truth, &opts, &mut rng(100 + k as u64));
+            let gen_g = noisy_trial(&truth, &opts, &mut rng(100 + k as u64)).unwrap();
             let gs = trial_stats(&gen_g, &truth);
             let rel = (gs.mean_cov_p - ps.mean_cov_p).norm() / ps.mean_cov_p.norm();
             println!(
@@ -159,7 +159,7 @@ fn the_lie_noise_model_does_not_reproduce_the_published_files_at_high_noise() {
         scale: WishartScale::PerDof,
         model: NoiseModel::Lie,
     };
-    let gs = trial_stats(&noisy_trial(&truth, &opts, &mut rng(3)), &truth);
+    let gs = trial_stats(&noisy_trial(&truth, &opts, &mut rng(3)).unwrap(), &truth);
     println!(
         "Lie model: chi2 lie {:.3} (published {:.3}), euclidean {:.3} (published {:.3})",
         gs.chi2_lie, ps.chi2_lie, gs.chi2_euclidean, ps.chi2_euclidean

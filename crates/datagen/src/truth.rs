@@ -158,10 +158,7 @@ impl GridWorld {
             vertices: poses
                 .iter()
                 .enumerate()
-                .map(|(k, p)| Vertex {
-                    id: k as i64,
-                    pose: *p,
-                })
+                .map(|(k, p)| Vertex::new(k as i64, *p))
                 .collect(),
             edges,
             ..Default::default()

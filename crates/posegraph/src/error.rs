@@ -6,7 +6,8 @@ use thiserror::Error;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum LineError {
     /// A tag this reader does not know (pass `skip_unknown` to skip such lines).
-    #[error("unknown tag '{0}' (supported: VERTEX_SE2, EDGE_SE2, VERTEX2, EDGE2, FIX)")]
+    /// Shown with escapes (`"\u{feff}VERTEX_SE2"`), so an invisible character is visible.
+    #[error("unknown tag {0:?} (supported: VERTEX_SE2, EDGE_SE2, VERTEX2, EDGE2, FIX)")]
     UnknownTag(String),
     /// Fewer or more fields than the tag requires.
     #[error("{tag} needs {expected} fields after the tag, found {found}")]
@@ -50,8 +51,12 @@ pub enum LineError {
         /// Line of the first definition.
         first_line: usize,
     },
-    /// An edge or FIX naming a vertex that the file does not define.
-    #[error("vertex {0} is not defined in the file")]
+    /// An edge or FIX naming a vertex that the file does not define (in a file with VERTEX lines;
+    /// a file without any has its vertices implied by the edges).
+    #[error(
+        "vertex {0} is not defined in the file (a file with VERTEX lines must declare every vertex \
+         its edges and FIX lines use; only a file with none has them implied)"
+    )]
     MissingVertex(i64),
     /// An edge from a vertex to itself.
     #[error("edge from vertex {0} to itself (self-loop)")]
@@ -105,6 +110,19 @@ pub enum GraphError {
         sizes: Vec<usize>,
         /// Human-readable description of the components (sizes and a vertex id of each).
         summary: String,
+    },
+    /// An initial guess or a ground truth was asked of a file whose vertices only edges name.
+    #[error(
+        "{file}: {implied} vertices (e.g. id {example}) have no VERTEX line, so the file holds no poses \
+         for them: use --init chordal or odometry, or give a file that declares every vertex"
+    )]
+    NoPoses {
+        /// The file.
+        file: String,
+        /// Number of implied vertices.
+        implied: usize,
+        /// One of them.
+        example: i64,
     },
     /// Two graphs that should describe the same vertices do not.
     #[error("{0}")]

@@ -12,6 +12,21 @@ pub struct Vertex {
     pub id: i64,
     /// The pose (for a noisy input file: the initial guess it carries).
     pub pose: Pose2,
+    /// `true` when a `VERTEX` line declared the vertex; `false` when only edges name it (an edge-only
+    /// file, as CSAIL or KITTI in SE-Sync's data). An implied vertex's `pose` is a placeholder
+    /// (identity): it is not an initial guess and is not written back.
+    pub declared: bool,
+}
+
+impl Vertex {
+    /// A declared vertex.
+    pub fn new(id: i64, pose: Pose2) -> Self {
+        Vertex {
+            id,
+            pose,
+            declared: true,
+        }
+    }
 }
 
 /// An edge `(i, j)`: the measurement of `x_j` in the frame of `x_i`, `z_ij = x_i^-1 x_j`.
@@ -56,14 +71,34 @@ impl PoseGraph {
         self.vertices.iter().map(|v| v.pose).collect()
     }
 
-    /// A copy of this graph with the vertex poses replaced (e.g. an estimate, to be written as g2o).
+    /// A copy of this graph with the vertex poses replaced (e.g. an estimate, to be written as g2o);
+    /// every vertex is then declared.
     pub fn with_poses(&self, poses: &[Pose2]) -> PoseGraph {
         assert_eq!(poses.len(), self.vertices.len(), "one pose per vertex");
         let mut g = self.clone();
         for (v, p) in g.vertices.iter_mut().zip(poses) {
             v.pose = *p;
+            v.declared = true;
         }
         g
+    }
+
+    /// Number of vertices that only edges name (see [`Vertex::declared`]).
+    pub fn num_implied(&self) -> usize {
+        self.vertices.iter().filter(|v| !v.declared).count()
+    }
+
+    /// The declared poses, or an error naming `file` when some vertex has none (an edge-only file
+    /// carries no initial guess).
+    pub fn declared_poses(&self, file: &str) -> Result<Vec<Pose2>, GraphError> {
+        match self.vertices.iter().find(|v| !v.declared) {
+            None => Ok(self.poses()),
+            Some(v) => Err(GraphError::NoPoses {
+                file: file.to_string(),
+                implied: self.num_implied(),
+                example: v.id,
+            }),
+        }
     }
 
     /// Index of the vertex with this id.
@@ -79,7 +114,7 @@ impl PoseGraph {
     /// `true` for a loop closure: an edge between vertices whose ids differ by more than one
     /// (paper, Fig. 1: odometry edges connect neighbours, `|j - i| = 1`).
     pub fn is_loop_closure(&self, e: &Edge) -> bool {
-        (self.vertices[e.j].id - self.vertices[e.i].id).abs() != 1
+        self.vertices[e.j].id.abs_diff(self.vertices[e.i].id) != 1
     }
 
     /// Number of loop-closure edges.

@@ -52,7 +52,8 @@ impl InitMethod {
     }
 }
 
-/// Computes an initial estimate with the given method (`seed` is used by `Random` only).
+/// Computes an initial estimate with the given method (`seed` is used by `Random` only). `File` on a
+/// graph with implied vertices (an edge-only file) is an error: such a file holds no poses.
 pub fn initialize(
     graph: &PoseGraph,
     method: InitMethod,
@@ -62,7 +63,7 @@ pub fn initialize(
         InitMethod::Chordal => chordal_initialization(graph),
         InitMethod::Odometry => Ok(odometry_initialization(graph)),
         InitMethod::Random => Ok(random_initialization(graph, seed)),
-        InitMethod::File => Ok(graph.poses()),
+        InitMethod::File => graph.declared_poses("the input"),
     }
 }
 
@@ -209,6 +210,9 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
 /// that uses the fewest loop closures (0-1 BFS: odometry edges cost 0, loop closures 1).
 pub fn odometry_initialization(graph: &PoseGraph) -> Vec<Pose2> {
     let n = graph.num_vertices();
+    if n == 0 {
+        return Vec::new();
+    }
     let mut adj: Vec<Vec<(usize, usize, bool)>> = vec![Vec::new(); n]; // (neighbour, edge, forward)
     for (k, e) in graph.edges.iter().enumerate() {
         adj[e.i].push((e.j, k, true));
@@ -249,20 +253,21 @@ pub fn odometry_initialization(graph: &PoseGraph) -> Vec<Pose2> {
 }
 
 /// Random initialization: headings uniform in `(-pi, pi)`, positions uniform in a square of half-width
-/// `L = max(1, sqrt(N) * mean ||t_ij||)` around the anchor, which keeps its input pose.
+/// `L = max(1, sqrt(N) * mean ||t_ij||)` around the anchor, which keeps its input pose. `L` is capped
+/// at `f64::MAX / 4` so that the square stays representable for any finite measurements.
 pub fn random_initialization(graph: &PoseGraph, seed: u64) -> Vec<Pose2> {
     let n = graph.num_vertices();
-    let mean_t = if graph.edges.is_empty() {
-        1.0
-    } else {
-        graph
-            .edges
-            .iter()
-            .map(|e| e.measurement.translation().norm())
-            .sum::<f64>()
-            / graph.edges.len() as f64
-    };
-    let half = (mean_t * (n as f64).sqrt()).max(1.0);
+    if n == 0 {
+        return Vec::new();
+    }
+    // The mean of the norms, accumulated as norm / M so that it cannot overflow.
+    let m = graph.edges.len().max(1) as f64;
+    let mean_t: f64 = graph
+        .edges
+        .iter()
+        .map(|e| e.measurement.translation().norm() / m)
+        .sum();
+    let half = (mean_t * (n as f64).sqrt()).clamp(1.0, f64::MAX / 4.0);
     let mut rng = StdRng::seed_from_u64(seed);
     let anchor = graph.anchor();
     let a = graph.vertices[anchor].pose;

@@ -6,9 +6,16 @@
 //! - `EDGE2 i j dx dy dtheta I11 I12 I22 I33 I13 I23` (TORO's order: xx xy yy tt xt yt)
 //! - `FIX id [id ...]`
 //!
-//! `#` starts a comment; blank lines are ignored. The reader streams the file line by line, never
-//! panics, and reports the first problem with file and line. Ids may be non-contiguous or unsorted:
-//! vertices are stored sorted by id and written back with their original ids.
+//! `#` starts a comment; blank lines are ignored; fields are separated by any run of spaces or tabs;
+//! CRLF line ends and a leading UTF-8 byte-order mark are accepted. The reader streams the file line
+//! by line, never panics, and reports the first problem with file and line. Ids may be
+//! non-contiguous or unsorted: vertices are stored sorted by id and written back with their original
+//! ids.
+//!
+//! **Edge-only files** (no `VERTEX` line at all, as CSAIL, manhattan and KITTI in SE-Sync's `data/`):
+//! the vertices are implied by the edges, with the ids the edges use, and carry no pose
+//! ([`Vertex::declared`] is `false`; initialize them with chordal or odometry). A file that has
+//! `VERTEX` lines must declare every vertex its edges use: there a missing one is an error.
 
 use crate::error::{GraphError, LineError};
 use crate::graph::{Edge, PoseGraph, Vertex};
@@ -85,7 +92,12 @@ pub fn parse_g2o(
             break;
         }
         lineno += 1;
-        let content = buf.split('#').next().unwrap_or("");
+        let line = if lineno == 1 {
+            buf.strip_prefix('\u{feff}').unwrap_or(&buf)
+        } else {
+            &buf
+        };
+        let content = line.split('#').next().unwrap_or("");
         let mut tokens = content.split_ascii_whitespace();
         let Some(tag) = tokens.next() else { continue };
         let fields: Vec<&str> = tokens.collect();
@@ -139,10 +151,24 @@ pub fn parse_g2o(
             ));
         }
     }
-    graph.vertices = vertices
-        .into_iter()
-        .map(|(id, pose, _)| Vertex { id, pose })
-        .collect();
+    graph.vertices = if vertices.is_empty() {
+        // An edge-only file: the vertices are the ids its edges name.
+        let mut ids: Vec<i64> = edges.iter().flat_map(|e| [e.0, e.1]).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        ids.into_iter()
+            .map(|id| Vertex {
+                id,
+                pose: Pose2::identity(),
+                declared: false,
+            })
+            .collect()
+    } else {
+        vertices
+            .into_iter()
+            .map(|(id, pose, _)| Vertex::new(id, pose))
+            .collect()
+    };
     graph.edges.reserve(edges.len());
     for (i, j, measurement, information, line) in edges {
         let lookup = |id: i64| {
@@ -261,9 +287,10 @@ fn fmt_f64(x: f64) -> String {
     }
 }
 
-/// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids.
+/// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids. Implied
+/// vertices (no pose) get no `VERTEX_SE2` line, so an edge-only file is written back edge-only.
 pub fn write_g2o_to(graph: &PoseGraph, mut w: impl Write) -> std::io::Result<()> {
-    for v in &graph.vertices {
+    for v in graph.vertices.iter().filter(|v| v.declared) {
         writeln!(
             w,
             "VERTEX_SE2 {} {} {} {}",
@@ -310,12 +337,19 @@ pub fn write_g2o(graph: &PoseGraph, path: impl AsRef<Path>) -> Result<(), GraphE
             path.display()
         )));
     }
-    let tmp = path.with_extension("g2o.tmp");
+    // A per-process temporary name, so that concurrent writers of one path never share it.
+    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+    tmp_name.push(format!(".{}.tmp", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
     {
         let f = std::fs::File::create(&tmp).map_err(io_err)?;
         let mut w = std::io::BufWriter::new(f);
-        write_g2o_to(graph, &mut w).map_err(io_err)?;
-        w.flush().map_err(io_err)?;
+        let written = write_g2o_to(graph, &mut w).and_then(|_| w.flush());
+        if let Err(e) = written {
+            drop(w);
+            let _ = std::fs::remove_file(&tmp);
+            return Err(io_err(e));
+        }
     }
     std::fs::rename(&tmp, path).map_err(io_err)
 }

@@ -53,10 +53,7 @@ pub fn random_graph(n: usize, extra: usize, noise: f64, seed: u64) -> PoseGraph 
         vertices: truth
             .iter()
             .enumerate()
-            .map(|(k, p)| Vertex {
-                id: k as i64,
-                pose: *p,
-            })
+            .map(|(k, p)| Vertex::new(k as i64, *p))
             .collect(),
         edges,
         ..Default::default()

@@ -385,3 +385,83 @@ fn restrict_keeps_the_chosen_vertices_and_the_edges_among_them() {
     assert_eq!(r.fixed, vec![1]);
     assert_eq!(g.restrict(|_| true), g);
 }
+
+/// Edge-only files (SE-Sync's CSAIL, manhattan, KITTI): vertices implied by the edges with the ids the
+/// edges use; blank lines, tabs, repeated spaces and CRLF on the way.
+#[test]
+fn edge_only_files_imply_their_vertices() {
+    let text = "\u{feff}EDGE_SE2 0 1 1 0 0 10 0 0 10 0 100\r\n\r\n\
+                EDGE_SE2\t1  2\t0 1 1.5   10 0 0 10 0 100\r\n   \t\r\n\
+                EDGE_SE2 2 0 -1 1 -1.5 10 1 2 10 3 100\r\nEDGE_SE2 2 7 1 0 0 1 0 0 1 0 1\r\nFIX 7\r\n";
+    let g = parse(text).unwrap();
+    let ids: Vec<i64> = g.vertices.iter().map(|v| v.id).collect();
+    assert_eq!(ids, vec![0, 1, 2, 7]);
+    assert_eq!(g.num_implied(), 4);
+    assert_eq!(g.num_edges(), 4);
+    assert_eq!(g.fixed, vec![3]);
+    assert_eq!(g.edges[1].measurement.theta, 1.5);
+    // No poses: --init file is an error that says why; the other initializations work.
+    let err = posegraph::initialize(&g, posegraph::InitMethod::File, 0).unwrap_err();
+    assert!(err.to_string().contains("no VERTEX line"), "{err}");
+    for m in [posegraph::InitMethod::Chordal, posegraph::InitMethod::Odometry] {
+        let p = posegraph::initialize(&g, m, 0).unwrap();
+        assert!(p.iter().all(|p| p.is_finite()));
+        // The anchor (FIX 7) is at its placeholder pose, the identity.
+        assert_eq!(p[3], pudq::Pose2::identity());
+    }
+    // Written back edge-only, and read back to the same graph.
+    let mut out = Vec::new();
+    write_g2o_to(&g, &mut out).unwrap();
+    let s = String::from_utf8(out).unwrap();
+    assert!(!s.contains("VERTEX"), "{s}");
+    assert_eq!(parse(&s).unwrap(), g);
+    // With poses (an estimate), every vertex is declared.
+    let est = g.with_poses(&posegraph::odometry_initialization(&g));
+    assert_eq!(est.num_implied(), 0);
+    // TORO too.
+    let toro = parse("EDGE2 4 5 1 0 0 10 1 20 30 2 3\n").unwrap();
+    assert_eq!(toro.num_vertices(), 2);
+    assert_eq!(toro.num_implied(), 2);
+    // A file that has VERTEX lines must still declare every vertex its edges use.
+    let (line, kind) = line_error("VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n");
+    assert_eq!((line, kind), (2, LineError::MissingVertex(1)));
+}
+
+#[test]
+fn a_byte_order_mark_is_accepted_only_at_the_start() {
+    let g = parse(&format!("\u{feff}{TRIANGLE}")).unwrap();
+    assert_eq!(g, parse(TRIANGLE).unwrap());
+    let (line, kind) = line_error(&format!("{TRIANGLE}\u{feff}VERTEX_SE2 9 0 0 0\n"));
+    assert_eq!(line, 7);
+    assert!(matches!(kind, LineError::UnknownTag(_)));
+}
+
+#[test]
+fn extreme_ids_do_not_overflow() {
+    let g = parse(&format!(
+        "VERTEX_SE2 {min} 0 0 0\nVERTEX_SE2 {max} 1 0 0\nVERTEX_SE2 {m1} 1 0 0\n\
+         EDGE_SE2 {min} {max} 1 0 0 1 0 0 1 0 1\nEDGE_SE2 {m1} {max} 1 0 0 1 0 0 1 0 1\n",
+        min = i64::MIN,
+        max = i64::MAX,
+        m1 = i64::MAX - 1
+    ))
+    .unwrap();
+    // i64::MIN -> i64::MAX is a loop closure; MAX - 1 -> MAX is odometry.
+    assert!(g.is_loop_closure(&g.edges[0]));
+    assert!(!g.is_loop_closure(&g.edges[1]));
+    assert_eq!(g.num_loop_closures(), 1);
+}
+
+#[test]
+fn writing_leaves_no_temporary_file_behind() {
+    let dir = std::env::temp_dir().join(format!("pgo-io-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("t.g2o");
+    posegraph::write_g2o(&parse(TRIANGLE).unwrap(), &path).unwrap();
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["t.g2o".to_string()]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -32,10 +32,19 @@ pub fn inv_sinc_derivative(x: f64) -> f64 {
 }
 
 /// Wraps an angle to `(-pi, pi]`.
+///
+/// Within a few turns `rem_euclid` by the double `2 pi` is exact up to that constant's rounding
+/// (2.4e-16 per turn); beyond, that error grows with the number of turns (4e-5 rad at 1e12 rad), so
+/// large angles are reduced through `atan2(sin a, cos a)`, whose argument reduction is exact.
 pub fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::PI;
     if a > -PI && a <= PI {
         return a;
+    }
+    if !(a.abs() < 8.0 * PI) {
+        let (s, c) = a.sin_cos();
+        let w = s.atan2(c);
+        return if w == -PI { PI } else { w };
     }
     let mut w = a.rem_euclid(2.0 * PI); // [0, 2pi)
     if w > PI {

@@ -377,4 +377,20 @@ fn scalar_helpers_are_stable() {
     ] {
         assert!((wrap_angle(a) - w).abs() < 1e-12, "{a}");
     }
+    // Many turns: references reduced with 50-digit pi (mpmath), so 1e12 rad keeps 1e-15 accuracy.
+    for (a, w) in [
+        (1e12, -0.657_624_759_136_786_5),
+        (-1e12, 0.657_624_759_136_786_5),
+        (123_456_789.0, 1.430_072_642_774_822_5),
+        (1e15, 2.109_698_117_070_112_6),
+    ] {
+        assert!((wrap_angle(a) - w).abs() < 1e-15, "{a}: {}", wrap_angle(a));
+    }
+    // The switch at 8 pi is continuous and the range stays (-pi, pi].
+    for k in -2000..2000 {
+        let a = 8.0 * PI + k as f64 * 1e-3;
+        let w = wrap_angle(a);
+        assert!(w > -PI && w <= PI);
+        assert!((w - (a - 8.0 * PI)).abs() < 1e-13 || (w.abs() - PI).abs() < 1e-12);
+    }
 }
