@@ -25,5 +25,6 @@ pub fn load(name: &str) -> PoseGraph {
         scale: datagen::WishartScale::PerDof,
         model: datagen::NoiseModel::Euclidean,
     };
-    datagen::noisy_trial(&truth, &opts, &mut datagen::rng(trial as u64)).expect("representable noise")
+    datagen::noisy_trial(&truth, &opts, &mut datagen::rng(trial as u64))
+        .expect("representable noise")
 }

@@ -119,11 +119,7 @@ pub fn sample_wishart(rng: &mut Rng, scale: &Matrix3<f64>, n: usize) -> Option<M
 
 /// One edge covariance (PUDQ tangent) for noise level `sigma_w`; `None` if it is not representable
 /// (see [`SIGMA_W_RANGE`]).
-pub fn sample_covariance(
-    rng: &mut Rng,
-    sigma_w: f64,
-    scale: WishartScale,
-) -> Option<Matrix3<f64>> {
+pub fn sample_covariance(rng: &mut Rng, sigma_w: f64, scale: WishartScale) -> Option<Matrix3<f64>> {
     let sw = sample_sigma_w(rng);
     let w = sample_wishart(rng, &(sw * sigma_w), WISHART_DOF)?;
     Some(match scale {
@@ -198,7 +194,9 @@ pub fn noisy_trial(
         let info = sigma_s
             .try_inverse()
             .map(|i| 0.5 * (i + i.transpose()))
-            .filter(|i| posegraph::io::check_information(i).is_ok() && i.iter().all(|x| x.is_finite()))
+            .filter(|i| {
+                posegraph::io::check_information(i).is_ok() && i.iter().all(|x| x.is_finite())
+            })
             .ok_or_else(|| unrepresentable(k, "information"))?;
         if !measurement.is_finite() {
             return Err(unrepresentable(k, "measurement"));

@@ -89,4 +89,3 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
     }
     Ok(json!({"runs": runs, "data_dir": dir.display().to_string(), "cells": cells}))
 }
-

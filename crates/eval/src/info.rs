@@ -9,20 +9,31 @@ use std::time::Instant;
 /// Arguments of `pgo info`.
 #[derive(Args)]
 pub(crate) struct InfoArgs {
-    /// The g2o / TORO file.
-    file: PathBuf,
+    /// The g2o / TORO file (or give it with --input).
+    #[arg(required_unless_present = "input", conflicts_with = "input")]
+    file: Option<PathBuf>,
+    /// The g2o / TORO file, as every other command takes it.
+    #[arg(long)]
+    input: Option<PathBuf>,
     #[command(flatten)]
     read: ReadArgs,
 }
+
+/// Runs `pgo info`.
 pub(crate) fn run(a: InfoArgs) -> CmdResult {
+    let Some(file) = a.file.or(a.input) else {
+        return Err("give the file: pgo info FILE or pgo info --input FILE".into());
+    };
     let t = Instant::now();
-    let g = read(&a.file, &a.read, false)?;
+    let g = read(&file, &a.read, false)?;
     let read_s = t.elapsed().as_secs_f64();
     let comps = g.components();
+    let implied = g.num_implied();
     println!(
-        "{}: {} vertices, {} edges",
-        a.file.display(),
+        "{}: {} vertices ({} declared, {implied} implied by edges), {} edges",
+        file.display(),
         g.num_vertices(),
+        g.num_vertices() - implied,
         g.num_edges()
     );
     println!(
@@ -42,8 +53,10 @@ pub(crate) fn run(a: InfoArgs) -> CmdResult {
         }
     }
     Ok(json!({
-        "file": a.file.display().to_string(),
+        "file": file.display().to_string(),
         "vertices": g.num_vertices(),
+        "declared_vertices": g.num_vertices() - implied,
+        "implied_vertices": implied,
         "edges": g.num_edges(),
         "loop_closures": g.num_loop_closures(),
         "parallel_edges": g.num_parallel_edges(),
@@ -53,4 +66,3 @@ pub(crate) fn run(a: InfoArgs) -> CmdResult {
         "read_time_s": read_s,
     }))
 }
-

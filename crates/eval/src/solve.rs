@@ -153,8 +153,8 @@ fn add_truth_metrics(
     Ok(())
 }
 
-fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
-    let (poses, mut summary) = if a.solver == "sdp-exact" {
+fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
+    let (poses, summary) = if a.solver == "sdp-exact" {
         let r = sesync::sdp::solve_sdp(g)?;
         println!(
             "{}: exact SDP (clarabel): status {}, value {:.10e}, rounded cost {:.10e}, eigenvalues of Z: {:.3e} {:.3e} {:.3e}, {:.3} s",
@@ -236,16 +236,12 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
         });
         (r.poses, summary)
     };
-    if let Some(out) = &a.output {
-        posegraph::write_g2o(&g.with_poses(&poses), out)?;
-    }
-    add_truth_metrics(a, g, &poses, &mut summary)?;
-    Ok(summary)
+    Ok((poses, summary))
 }
 
 /// The Cayley-map SDP (Sec. 4 of the second paper, planar): certified global minimum of the Cayley
 /// objective with the file's information matrices, anchored at the initialization's anchor pose.
-fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> Solved {
     if g.num_vertices() > CAYLEY_MAX_POSES {
         return Err(format!(
             "{}: {} poses; cayley-sdp is practical up to ~100-150 poses (results/cayley_timing.csv) and refuses more than {CAYLEY_MAX_POSES}: use --solver pudq-rtr",
@@ -286,22 +282,17 @@ fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
         p.time_s
     );
     // serde_json writes a non-finite number as null.
-    let mut summary = json!({
+    let summary = json!({
         "solver": "cayley-sdp", "objective": "cayley", "iterations": r.sdp_iterations,
         "inner_iterations": p.iterations, "cost": p.solution.cost, "sdp_value": r.sdp_cost,
         "grad_norm": p.grad_norm, "time_s": time_s, "init_s": init_s, "stop": r.status,
         "certified": r.certified, "log_svr": r.log_svr, "relative_gap": r.relative_gap,
         "lifted_size": r.lifted_size, "constraints": r.num_constraints,
     });
-    let poses = &p.solution.poses;
-    if let Some(out) = &a.output {
-        posegraph::write_g2o(&g.with_poses(poses), out)?;
-    }
-    add_truth_metrics(a, g, poses, &mut summary)?;
-    Ok(summary)
+    Ok((p.solution.poses.clone(), summary))
 }
 
-fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
+fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
     let t = Instant::now();
     let init = posegraph::initialize(g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();
@@ -341,36 +332,63 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> CmdResult {
         p.evaluate,
         r.report.stop.name()
     );
-    if let Some(out) = &a.output {
-        posegraph::write_g2o(&g.with_poses(&r.poses), out)?;
-    }
     if let Some(trace) = &a.trace {
         write_trace(trace, &r.report.history).map_err(|e| format!("{}: {e}", trace.display()))?;
     }
-    let mut summary = json!({
+    let summary = json!({
         "solver": "lm-se2", "iterations": r.report.iterations, "inner_iterations": r.factorizations,
         "cost": r.report.cost, "grad_norm": r.report.grad_norm, "time_s": p.total, "stop": r.report.stop.name(),
         "init": a.init.name(), "init_time_s": init_s, "information": a.information, "method": a.lm_method,
         "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
     });
-    add_truth_metrics(a, g, &r.poses, &mut summary)?;
+    Ok((r.poses, summary))
+}
+
+/// An estimate and the solver's JSON summary.
+type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::Error>>;
+
+/// Runs `pgo solve`. A run whose estimate is unusable (non-finite poses or cost, or the solver's
+/// stop `non_finite`) is a failure: no estimate is written, the summary is still printed with
+/// `"status": "failed"`, and the exit status is non-zero.
+pub(crate) fn run(a: SolveArgs) -> CmdResult {
+    let g = read(&a.input, &a.read, true)?;
+    let (poses, mut summary) = match a.solver.as_str() {
+        "lm-se2" => solve_lm(&a, &g)?,
+        "cayley-sdp" => solve_cayley(&a, &g)?,
+        "pudq-rtr" => solve_pudq(&a, &g)?,
+        _ => solve_sync(&a, &g)?,
+    };
+    let cost_finite = summary["cost"].as_f64().is_some_and(f64::is_finite);
+    let poses_finite = poses.iter().all(|p| p.is_finite());
+    if summary["stop"] == "non_finite" || !cost_finite || !poses_finite {
+        summary["status"] = json!("failed");
+        println!("{summary}");
+        return Err(format!(
+            "{}: {} failed: {} (stop {}); no estimate written",
+            a.input.display(),
+            a.solver,
+            if poses_finite {
+                "the cost is not finite"
+            } else {
+                "the estimate has non-finite poses"
+            },
+            summary["stop"].as_str().unwrap_or("?")
+        )
+        .into());
+    }
+    if let Some(out) = &a.output {
+        posegraph::write_g2o(&g.with_poses(&poses), out)?;
+    }
+    add_truth_metrics(&a, &g, &poses, &mut summary)?;
+    summary["status"] = json!("ok");
     Ok(summary)
 }
 
-pub(crate) fn run(a: SolveArgs) -> CmdResult {
-    let g = read(&a.input, &a.read, true)?;
-    if a.solver == "lm-se2" {
-        return solve_lm(&a, &g);
-    }
-    if a.solver == "cayley-sdp" {
-        return solve_cayley(&a, &g);
-    }
-    if a.solver != "pudq-rtr" {
-        return solve_sync(&a, &g);
-    }
+/// PUDQ-RTR (Algorithm 1).
+fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
     let information: InformationModel = a.information.parse()?;
     let t = Instant::now();
-    let init = posegraph::initialize(&g, a.init, a.seed)?;
+    let init = posegraph::initialize(g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();
     let settings = PgoSettings {
         rtr: rtr::Settings {
@@ -385,11 +403,8 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     let mut printer = print_iteration;
     let mut silent = rtr::Silent;
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
-    let result = pudq_pgo::solve(&g, &init, &settings, observer)?;
+    let result = pudq_pgo::solve(g, &init, &settings, observer)?;
     let r = &result.report;
-    if let Some(out) = &a.output {
-        posegraph::write_g2o(&g.with_poses(&result.poses), out)?;
-    }
     if let Some(trace) = &a.trace {
         write_trace(trace, &r.history).map_err(|e| format!("{}: {e}", trace.display()))?;
     }
@@ -413,7 +428,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
             result.cholesky_failures
         );
     }
-    let mut summary = json!({
+    let summary = json!({
         "solver": "pudq-rtr",
         "iterations": r.iterations,
         "inner_iterations": r.inner_iterations,
@@ -427,6 +442,5 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
         "information": information.name(),
         "preconditioner": a.preconditioner.name(),
     });
-    add_truth_metrics(&a, &g, &result.poses, &mut summary)?;
-    Ok(summary)
+    Ok((result.poses, summary))
 }

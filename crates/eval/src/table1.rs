@@ -4,10 +4,14 @@
 //! JSON interface users script against). Rows are appended and synced one at a time, so an
 //! interrupted sweep (Ctrl-C, kill -9) loses at most the run in flight; a re-run skips rows whose key
 //! `(data, dataset, trial, solver, settings)` is already present from the same code version, unless
-//! `--force`; rows from another code version are recomputed and replaced.
+//! `--force`; rows from another code version are recomputed and replaced. Failed rows are re-run
+//! (unless `--keep-failed`), timed-out rows when the new `--timeout` is longer, and a table with
+//! repeated keys is repaired (one row per key, a good one where there is one). One sweep at a time
+//! owns an output folder (an advisory lock on `<out>/.table1.lock`, released by the OS when the
+//! holder dies).
 
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -177,8 +181,9 @@ pub fn code_version() -> String {
         .unwrap_or_else(|| env!("CARGO_PKG_VERSION").to_string())
 }
 
-/// Reads the rows of a CSV; malformed records (a row cut by a kill) are dropped and the file rewritten
-/// without them.
+/// Reads the rows of a CSV; malformed records (a row cut by a kill) are dropped, repeated keys are
+/// reduced to one row (the last `ok` one, else the last), and the file is rewritten if either
+/// happened.
 pub fn load_rows(path: &Path) -> Result<Vec<Row>, String> {
     if !path.exists() {
         return Ok(Vec::new());
@@ -200,14 +205,45 @@ pub fn load_rows(path: &Path) -> Result<Vec<Row>, String> {
             "warning: {}: dropped {bad} incomplete row(s) left by an interrupted run",
             path.display()
         );
+    }
+    let before = rows.len();
+    let rows = dedup_rows(rows);
+    if rows.len() < before {
+        eprintln!(
+            "warning: {}: removed {} row(s) that repeated another row's key",
+            path.display(),
+            before - rows.len()
+        );
+    }
+    if bad > 0 || rows.len() < before {
         write_rows(path, &rows)?;
     }
     Ok(rows)
 }
 
+/// One row per key, in first-appearance order: the last `ok` row of the key, else its last row.
+fn dedup_rows(rows: Vec<Row>) -> Vec<Row> {
+    let mut index: HashMap<_, usize> = HashMap::new();
+    let mut out: Vec<Row> = Vec::with_capacity(rows.len());
+    for r in rows {
+        match index.get(&r.key()) {
+            Some(&k) => {
+                if r.status == "ok" || out[k].status != "ok" {
+                    out[k] = r;
+                }
+            }
+            None => {
+                index.insert(r.key(), out.len());
+                out.push(r);
+            }
+        }
+    }
+    out
+}
+
 /// Writes all rows (with header) atomically.
 pub fn write_rows(path: &Path, rows: &[Row]) -> Result<(), String> {
-    let tmp = path.with_extension("csv.tmp");
+    let tmp = path.with_extension(format!("csv.{}.tmp", std::process::id()));
     {
         let mut w = csv::Writer::from_path(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
         for r in rows {
@@ -241,6 +277,29 @@ fn append_row(path: &Path, row: &Row) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", path.display()))?;
     f.sync_data()
         .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// The signal that ended a child, if one did (the OOM killer's SIGKILL, a user's Ctrl-C).
+fn killed_by(status: &std::process::ExitStatus) -> Option<i32> {
+    #[cfg(unix)]
+    {
+        std::os::unix::process::ExitStatusExt::signal(status)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = status;
+        None
+    }
+}
+
+/// The `stop` of a failed run's summary line, if it printed one.
+fn summary_stop(stdout: &str) -> String {
+    stdout
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .and_then(|j| j["stop"].as_str().map(str::to_string))
+        .unwrap_or_default()
 }
 
 fn finite(v: &serde_json::Value) -> Option<f64> {
@@ -357,12 +416,13 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         }
         _ => {
             let err = String::from_utf8_lossy(&output.stderr);
-            let last = err
-                .lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("no output");
-            row.status = format!("failed: {}", last.trim());
+            let last = err.lines().rev().find(|l| !l.trim().is_empty());
+            row.status = match (last, killed_by(&output.status)) {
+                (_, Some(sig)) => format!("failed: killed by signal {sig}"),
+                (Some(l), None) => format!("failed: {}", l.trim()),
+                (None, None) => format!("failed: no output (exit status {})", output.status),
+            };
+            row.stop = summary_stop(&stdout);
         }
     }
     row
@@ -384,8 +444,75 @@ pub struct Sweep {
     pub trials: Option<Vec<usize>>,
     /// Recompute rows already present.
     pub force: bool,
+    /// Keep failed rows instead of re-running them.
+    pub keep_failed: bool,
     /// Per-run timeout, seconds.
     pub timeout: f64,
+}
+
+/// Whether a finished row of this code version stands (is skipped by a re-run): `ok` rows do; failed
+/// rows only with `keep_failed`; timed-out rows unless the new timeout is longer than theirs.
+fn row_stands(r: &Row, keep_failed: bool, timeout: f64) -> bool {
+    if r.status == "ok" || keep_failed {
+        return true;
+    }
+    if r.status == "timeout" {
+        let theirs = r
+            .stop
+            .strip_prefix("timeout after ")
+            .and_then(|t| t.trim_end_matches(" s").parse::<f64>().ok());
+        return theirs.is_some_and(|t| t >= timeout);
+    }
+    false
+}
+
+/// An advisory lock on an output folder, held for the life of a sweep (the OS drops it when the
+/// process ends, however it ends).
+pub struct FolderLock {
+    _file: std::fs::File,
+}
+
+impl FolderLock {
+    /// Takes the lock on `<dir>/.table1.lock` or says who holds it.
+    pub fn acquire(dir: &Path) -> Result<FolderLock, String> {
+        let path = dir.join(".table1.lock");
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                return Err(format!(
+                    "{}: another sweep is writing to this folder ({}); wait for it to finish or \
+                     use another --out",
+                    dir.display(),
+                    holder.trim()
+                ));
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(format!("{}: cannot lock: {e}", path.display()));
+            }
+        }
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let since = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let holder = format!(
+            "pid {} on {}, started at unix time {since}",
+            std::process::id(),
+            host.trim()
+        );
+        file.set_len(0)
+            .and_then(|_| file.write_all(holder.as_bytes()))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(FolderLock { _file: file })
+    }
 }
 
 /// What a sweep did.
@@ -408,6 +535,7 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         std::fs::create_dir_all(s.out.join(sub))
             .map_err(|e| format!("{}: {e}", s.out.display()))?;
     }
+    let _lock = FolderLock::acquire(&s.out)?;
     let csv_path = s.out.join("table1.csv");
     let mut rows = load_rows(&csv_path)?;
     let trials = discover(&s.data_dir, &s.datasets, s.trials.as_deref())?;
@@ -419,8 +547,9 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         .iter()
         .flat_map(|t| s.solvers.iter().map(move |sv| (t, sv)))
         .collect();
-    // Rows of these jobs are recomputed when forced, or when another code version produced them (a
-    // result belongs to the code that computed it); finished rows of this version are kept.
+    // Rows of these jobs are recomputed when forced, when another code version produced them (a
+    // result belongs to the code that computed it), or when they do not stand (failed, timed out
+    // under a shorter timeout); the other finished rows of this version are kept.
     let jobs_keys: HashSet<_> = jobs
         .iter()
         .map(|(t, sv)| {
@@ -434,7 +563,10 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         })
         .collect();
     let before = rows.len();
-    rows.retain(|r| !(jobs_keys.contains(&r.key()) && (s.force || r.code_version != version)));
+    rows.retain(|r| {
+        !(jobs_keys.contains(&r.key())
+            && (s.force || r.code_version != version || !row_stands(r, s.keep_failed, s.timeout)))
+    });
     if rows.len() != before {
         write_rows(&csv_path, &rows)?;
     }

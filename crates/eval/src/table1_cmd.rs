@@ -34,6 +34,9 @@ pub(crate) struct Table1Args {
     /// Recompute rows already in table1.csv.
     #[arg(long)]
     force: bool,
+    /// Keep failed rows of an earlier run instead of re-running them.
+    #[arg(long)]
+    keep_failed: bool,
     /// Per-run timeout in seconds (the run is killed and recorded with status `timeout`).
     #[arg(long, default_value_t = 900.0)]
     timeout: f64,
@@ -81,6 +84,7 @@ pub(crate) fn run(a: Table1Args) -> CmdResult {
         solvers: solvers.clone(),
         trials: a.trials.clone(),
         force: a.force,
+        keep_failed: a.keep_failed,
         timeout: a.timeout,
     };
     let summary = table1::run(&sweep)?;

@@ -416,3 +416,320 @@ fn solve_with_the_cayley_sdp_certifies_a_small_graph() {
     assert!(!big.status.success());
     assert!(String::from_utf8_lossy(&big.stderr).contains("use --solver pudq-rtr"));
 }
+
+/// A file of a graph the tests write themselves (never a copy of a public dataset).
+fn write_tmp(name: &str, text: &str) -> String {
+    let p = tmp(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// An edge-only file (vertices implied, as SE-Sync's CSAIL or KITTI) with CRLF, tabs, blank lines and
+/// a byte-order mark: a square with a diagonal, read and solved by every solver.
+#[test]
+fn edge_only_files_load_and_solve() {
+    let f = write_tmp(
+        "edge_only.g2o",
+        "\u{feff}EDGE_SE2 0 1 1 0 1.5707963267948966 100 0 0 100 0 400\r\n\r\n\
+         EDGE_SE2\t1 2  1 0 1.5707963267948966 100 0 0 100 0 400\r\n\
+         EDGE_SE2 2 3 1 0 1.5707963267948966 100 0 0 100 0 400\r\n \t \r\n\
+         EDGE_SE2 3 0 1.01 0 1.58 100 0 0 100 0 400\r\n\
+         EDGE_SE2 0 2 1 1 3.1 100 0 0 100 0 400\r\n",
+    );
+    let j = summary(&pgo(&["info", "--input", &f]));
+    assert_eq!(
+        (
+            j["vertices"].as_u64(),
+            j["declared_vertices"].as_u64(),
+            j["implied_vertices"].as_u64()
+        ),
+        (Some(4), Some(0), Some(4))
+    );
+    for s in ["pudq-rtr", "sesync", "cartan-sync", "lm-se2"] {
+        let out = tmp(&format!("edge_only_{s}.g2o")).display().to_string();
+        let j = summary(&pgo(&[
+            "solve", "--solver", s, "--input", &f, "--output", &out,
+        ]));
+        assert_eq!(j["status"], "ok", "{s}: {j}");
+        let back = summary(&pgo(&["info", &out]));
+        assert_eq!(back["declared_vertices"].as_u64(), Some(4), "{s}");
+    }
+    // --init file has no poses to start from: a clear error, no output.
+    let out = pgo(&["solve", "--init", "file", "--input", &f]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("no VERTEX line"), "{}", stderr(&out));
+}
+
+/// Every case of issue 13 that used to panic or pass silently: each is a clear error with exit status
+/// 1 (clap's usage errors are 2), never a panic.
+#[test]
+fn hostile_inputs_are_clear_errors() {
+    let huge = write_tmp(
+        "huge_translation.g2o",
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1e308 0 0 1 0 0 1 0 1\n",
+    );
+    let far = write_tmp(
+        "far_vertex.g2o",
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1e300 0 0\nVERTEX_SE2 2 2 0 0\n\
+         EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n",
+    );
+    let one = write_tmp("one_vertex.g2o", "VERTEX_SE2 0 0 0 0\n");
+    let gt = data("Grid1000_ground_truth");
+    let gen_out = tmp("gen-hostile").display().to_string();
+    let est = tmp("hostile_est.g2o");
+    let est_s = est.display().to_string();
+    type Case<'a> = (Vec<&'a str>, &'a str);
+    let cases: Vec<Case> = vec![
+        (
+            vec![
+                "solve", "--init", "random", "--input", &huge, "--output", &est_s,
+            ],
+            "no estimate written",
+        ),
+        (
+            vec![
+                "solve", "--init", "file", "--input", &far, "--output", &est_s,
+            ],
+            "no estimate written",
+        ),
+        (
+            vec![
+                "generate", "--graph", "grid1000", "--n", "0", "--out", &gen_out,
+            ],
+            "at least 2 poses",
+        ),
+        (
+            vec!["generate", "--graph", "city", "--n", "1", "--out", &gen_out],
+            "at least 2 poses",
+        ),
+        (
+            vec![
+                "generate",
+                "--graph",
+                "grid1000",
+                "--sigma-w=5e-324",
+                "--out",
+                &gen_out,
+            ],
+            "outside the supported range",
+        ),
+        (
+            vec![
+                "generate",
+                "--graph",
+                "grid1000",
+                "--sigma-w",
+                "1e-200",
+                "--out",
+                &gen_out,
+            ],
+            "outside the supported range",
+        ),
+        (
+            vec![
+                "generate",
+                "--graph",
+                "grid1000",
+                "--sigma-w",
+                "1e154",
+                "--out",
+                &gen_out,
+            ],
+            "outside the supported range",
+        ),
+        (
+            vec!["eval", "--estimate", "/dev/null", "--truth", &gt],
+            "shares 0 vertices",
+        ),
+        (
+            vec!["eval", "--estimate", &one, "--truth", &gt],
+            "shares 1 vertices",
+        ),
+    ];
+    for (args, msg) in cases {
+        let out = pgo(&args);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains(msg) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
+    assert!(!est.exists(), "a failed solve wrote its estimate");
+    // The failed solve still prints its summary for scripts, marked failed.
+    let out = pgo(&["solve", "--init", "random", "--input", &huge]);
+    let last = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
+    let j: serde_json::Value = serde_json::from_str(&last).unwrap();
+    assert_eq!(
+        (j["status"].as_str(), j["stop"].as_str()),
+        (Some("failed"), Some("non_finite"))
+    );
+    // pgo init --method random on the same file is a finite (if useless) start, not a panic.
+    let init_out = tmp("huge_init.g2o").display().to_string();
+    summary(&pgo(&[
+        "init", "--method", "random", "--input", &huge, "--output", &init_out,
+    ]));
+    // A partial estimate is scored with a warning.
+    let part = write_tmp(
+        "partial.g2o",
+        &std::fs::read_to_string(&gt)
+            .unwrap()
+            .lines()
+            .take(3)
+            .map(|l| format!("{l}\n"))
+            .collect::<String>(),
+    );
+    let out = pgo(&["eval", "--estimate", &part, "--truth", &gt]);
+    let j = summary(&out);
+    assert_eq!(j["vertices"].as_u64(), Some(3));
+    assert!(
+        stderr(&out).contains("covers 3 of the 1000 vertices"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+fn table1_args<'a>(o: &'a str, dd: &'a str) -> Vec<&'a str> {
+    vec![
+        "table1",
+        "--quick",
+        "--data-dir",
+        dd,
+        "--out",
+        o,
+        "--solvers",
+        "pudq-rtr",
+        "--trials",
+        "1,2",
+    ]
+}
+
+/// A child killed by a signal (as the OOM killer would) is a failed row, which a plain re-run
+/// recomputes; a table with repeated keys is repaired; `--keep-failed` keeps failures.
+#[test]
+fn sweeps_rerun_failed_rows_and_repair_repeated_keys() {
+    let out = tmp("t1repair");
+    let _ = std::fs::remove_dir_all(&out);
+    let (o, dd) = (out.display().to_string(), data_dir());
+    let args = table1_args(&o, &dd);
+    summary(&pgo(&args));
+    let csv_path = out.join("table1.csv");
+    let text = std::fs::read_to_string(&csv_path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3);
+    // Row 1 becomes a failure; row 2 gets a failed duplicate.
+    let failed1 = lines[1].replace(",ok,", ",failed: killed by signal 9,");
+    let failed2 = lines[2].replace(",ok,", ",failed: killed by signal 9,");
+    std::fs::write(
+        &csv_path,
+        format!("{}\n{failed1}\n{}\n{failed2}\n", lines[0], lines[2]),
+    )
+    .unwrap();
+    let mut keep = args.clone();
+    keep.push("--keep-failed");
+    let j = summary(&pgo(&keep));
+    assert_eq!(
+        (j["rows_run"].as_u64(), j["rows_skipped"].as_u64()),
+        (Some(0), Some(2))
+    );
+    let rows = csv_rows(&csv_path);
+    assert_eq!(rows.len(), 2, "the repeated key was repaired");
+    assert!(
+        rows.iter()
+            .any(|r| r.iter().any(|f| f.starts_with("failed: killed")))
+    );
+    let j = summary(&pgo(&args));
+    assert_eq!(
+        (j["rows_run"].as_u64(), j["rows_skipped"].as_u64()),
+        (Some(1), Some(1))
+    );
+    let rows = csv_rows(&csv_path);
+    assert_eq!(rows.len(), 2);
+    assert!(rows.iter().all(|r| r.iter().any(|f| f == "ok")), "{rows:?}");
+}
+
+/// A real child killed mid-sweep (SIGKILL to the `pgo solve` process) is recorded as such.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_killed_child_is_a_failed_row() {
+    let out = tmp("t1child");
+    let _ = std::fs::remove_dir_all(&out);
+    let (o, dd) = (out.display().to_string(), data_dir());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pgo"))
+        .args([
+            "table1",
+            "--data-dir",
+            &dd,
+            "--out",
+            &o,
+            "--datasets",
+            "city10000",
+            "--trials",
+            "1",
+            "--solvers",
+            "sesync,cartan-sync",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let children = format!("/proc/{}/task/{}/children", child.id(), child.id());
+    let start = std::time::Instant::now();
+    let mut killed = false;
+    while !killed && start.elapsed().as_secs() < 60 {
+        let pids = std::fs::read_to_string(&children).unwrap_or_default();
+        // Only a `pgo solve` child (the sweep also runs git for its code version).
+        for pid in pids.split_whitespace() {
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            if String::from_utf8_lossy(&cmd).contains("solve") {
+                killed = Command::new("kill")
+                    .args(["-9", pid])
+                    .status()
+                    .unwrap()
+                    .success();
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert!(killed, "no child to kill");
+    child.wait().unwrap();
+    let rows = csv_rows(&out.join("table1.csv"));
+    assert!(
+        rows.iter()
+            .any(|r| r.iter().any(|f| f == "failed: killed by signal 9")),
+        "{rows:?}"
+    );
+}
+
+/// One sweep per output folder: a second one stops at once and names the holder.
+#[test]
+fn a_second_sweep_on_the_same_folder_is_refused() {
+    let out = tmp("t1lock");
+    std::fs::create_dir_all(&out).unwrap();
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(out.join(".table1.lock"))
+        .unwrap();
+    lock.lock().unwrap();
+    std::fs::write(out.join(".table1.lock"), "pid 4242 on testhost").unwrap();
+    let (o, dd) = (out.display().to_string(), data_dir());
+    let res = pgo(&table1_args(&o, &dd));
+    assert_eq!(res.status.code(), Some(1));
+    let err = stderr(&res);
+    assert!(
+        err.contains("another sweep") && err.contains("pid 4242"),
+        "{err}"
+    );
+    drop(lock);
+    summary(&pgo(&table1_args(&o, &dd)));
+}

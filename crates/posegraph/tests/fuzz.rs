@@ -63,7 +63,10 @@ fn mutate(rng: &mut StdRng) -> Vec<u8> {
         .map(|l| l.to_string())
         .collect();
     if rng.random_range(0..4) == 0 {
-        let (a, b) = (rng.random_range(0..lines.len()), rng.random_range(0..lines.len()));
+        let (a, b) = (
+            rng.random_range(0..lines.len()),
+            rng.random_range(0..lines.len()),
+        );
         lines.swap(a, b);
     }
     for _ in 0..rng.random_range(0..5) {
@@ -81,9 +84,17 @@ fn mutate(rng: &mut StdRng) -> Vec<u8> {
             5 => toks[t] = format!("{:e}", 10f64.powi(rng.random_range(-320..310))),
             _ => toks.truncate(t),
         }
-        lines[k] = toks.join(if rng.random_range(0..4) == 0 { "\t " } else { " " });
+        lines[k] = toks.join(if rng.random_range(0..4) == 0 {
+            "\t "
+        } else {
+            " "
+        });
     }
-    let sep = if rng.random_range(0..4) == 0 { "\r\n" } else { "\n" };
+    let sep = if rng.random_range(0..4) == 0 {
+        "\r\n"
+    } else {
+        "\n"
+    };
     let mut bytes = lines.join(sep).into_bytes();
     // Occasionally flip bytes (invalid UTF-8, control characters).
     if rng.random_range(0..8) == 0 {

@@ -403,7 +403,10 @@ fn edge_only_files_imply_their_vertices() {
     // No poses: --init file is an error that says why; the other initializations work.
     let err = posegraph::initialize(&g, posegraph::InitMethod::File, 0).unwrap_err();
     assert!(err.to_string().contains("no VERTEX line"), "{err}");
-    for m in [posegraph::InitMethod::Chordal, posegraph::InitMethod::Odometry] {
+    for m in [
+        posegraph::InitMethod::Chordal,
+        posegraph::InitMethod::Odometry,
+    ] {
         let p = posegraph::initialize(&g, m, 0).unwrap();
         assert!(p.iter().all(|p| p.is_finite()));
         // The anchor (FIX 7) is at its placeholder pose, the identity.
