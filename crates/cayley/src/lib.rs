@@ -26,6 +26,8 @@ use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, Supporte
 use nalgebra::DMatrix;
 use pudq::wrap_angle;
 use thiserror::Error;
+// Links the system BLAS/LAPACK that clarabel's SDP support calls.
+use system_lapack as _;
 
 /// Errors.
 #[derive(Debug, Error)]

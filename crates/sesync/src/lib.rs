@@ -16,6 +16,9 @@
 //! The exact SDP for small graphs, on clarabel, is in [`sdp`].
 #![warn(missing_docs)]
 
+// Links the system BLAS/LAPACK that clarabel's SDP support calls.
+use system_lapack as _;
+
 pub mod certify;
 pub mod data;
 pub mod problem;
