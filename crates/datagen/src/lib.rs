@@ -44,7 +44,7 @@ pub fn rng(seed: u64) -> Rng {
 }
 
 /// Scale convention of the Wishart covariances.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum WishartScale {
     /// `W_3(sigma_w Sigma_w, 10) / 10`: mean `sigma_w Sigma_w` (matches the published files; default).
     PerDof,
@@ -53,38 +53,12 @@ pub enum WishartScale {
 }
 
 /// How measurements are perturbed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum NoiseModel {
     /// Euclidean error vector `(t, theta)` composed on the right (matches the published files; default).
     Euclidean,
     /// `Exp_1` of PUDQ-tangent Gaussian noise on the right (eq. 8).
     Lie,
-}
-
-impl std::str::FromStr for NoiseModel {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "euclidean" => Ok(NoiseModel::Euclidean),
-            "lie" => Ok(NoiseModel::Lie),
-            _ => Err(format!(
-                "unknown noise model '{s}' (expected euclidean or lie)"
-            )),
-        }
-    }
-}
-
-impl std::str::FromStr for WishartScale {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "per-dof" => Ok(WishartScale::PerDof),
-            "raw" => Ok(WishartScale::Raw),
-            _ => Err(format!(
-                "unknown Wishart scale '{s}' (expected per-dof or raw)"
-            )),
-        }
-    }
 }
 
 /// Degrees of freedom of the Wishart distribution (Sec. VI-A).

@@ -25,10 +25,10 @@ pub(crate) struct GenerateArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Noise model: euclidean (matches the published files) or lie (eq. 8).
-    #[arg(long, default_value = "euclidean", value_parser = parse_noise)]
+    #[arg(long, value_enum, default_value_t = datagen::NoiseModel::Euclidean)]
     noise: datagen::NoiseModel,
     /// Wishart scale: per-dof (matches the published files) or raw (the paper's text).
-    #[arg(long, default_value = "per-dof", value_parser = parse_scale)]
+    #[arg(long, value_enum, default_value_t = datagen::WishartScale::PerDof)]
     wishart: datagen::WishartScale,
     /// Dataset name in the file names (default: Grid1000, M3500, city10000, or the file's stem).
     #[arg(long)]
@@ -38,12 +38,6 @@ pub(crate) struct GenerateArgs {
     out: PathBuf,
 }
 
-fn parse_noise(s: &str) -> Result<datagen::NoiseModel, String> {
-    s.parse()
-}
-fn parse_scale(s: &str) -> Result<datagen::WishartScale, String> {
-    s.parse()
-}
 pub(crate) fn run(a: GenerateArgs) -> CmdResult {
     let t = Instant::now();
     let (source, default_name) = match a.graph.as_str() {

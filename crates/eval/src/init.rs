@@ -1,6 +1,5 @@
 //! `pgo init`: an initial estimate (chordal, odometry, random) written as g2o.
 
-use crate::solve::parse_init;
 use crate::{CmdResult, ReadArgs, read};
 use clap::Args;
 use posegraph::InitMethod;
@@ -12,7 +11,7 @@ use std::time::Instant;
 #[derive(Args)]
 pub(crate) struct InitArgs {
     /// Initialization method.
-    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    #[arg(long, value_enum, default_value_t = InitMethod::Chordal)]
     method: InitMethod,
     /// Seed of the random initialization.
     #[arg(long, default_value_t = 0)]

@@ -52,6 +52,54 @@ macro_rules! both {
     }};
 }
 
+/// The legend's size as fractions `(width, height)` of the plotting area (`plot_px` pixels), for
+/// 14-pixel labels.
+fn legend_box(series: &[Series], plot_px: (f64, f64)) -> (f64, f64) {
+    let chars = series
+        .iter()
+        .map(|s| s.name.chars().count())
+        .max()
+        .unwrap_or(0);
+    let w = (chars as f64 * 7.5 + 50.0) / plot_px.0;
+    let h = (series.len() as f64 * 19.0 + 14.0) / plot_px.1;
+    (w.min(1.0), h.min(1.0))
+}
+
+/// A corner of the plotting area where a legend of relative size `legend` covers no data: each
+/// series' polyline is sampled densely in relative coordinates (`rel` maps data to `[0, 1]^2`, y up).
+fn free_corner(
+    series: &[Series],
+    legend: (f64, f64),
+    rel: impl Fn((f64, f64)) -> (f64, f64),
+) -> Option<SeriesLabelPosition> {
+    let (w, h) = (legend.0 + 0.03, legend.1 + 0.03);
+    let corners = [
+        (SeriesLabelPosition::UpperRight, 1.0 - w, 1.0 - h),
+        (SeriesLabelPosition::UpperLeft, 0.0, 1.0 - h),
+        (SeriesLabelPosition::LowerRight, 1.0 - w, 0.0),
+        (SeriesLabelPosition::LowerLeft, 0.0, 0.0),
+    ];
+    let inside =
+        |(x, y): (f64, f64), cx: f64, cy: f64| x >= cx && x <= cx + w && y >= cy && y <= cy + h;
+    corners.into_iter().find_map(|(pos, cx, cy)| {
+        let hit = series.iter().any(|s| {
+            let pts: Vec<(f64, f64)> = s.points.iter().map(|&p| rel(p)).collect();
+            pts.iter().any(|&p| inside(p, cx, cy))
+                || pts.windows(2).any(|seg| {
+                    (1..50).any(|k| {
+                        let t = k as f64 / 50.0;
+                        let p = (
+                            seg[0].0 + t * (seg[1].0 - seg[0].0),
+                            seg[0].1 + t * (seg[1].1 - seg[0].1),
+                        );
+                        inside(p, cx, cy)
+                    })
+                })
+        });
+        (!hit).then_some(pos)
+    })
+}
+
 /// A series for a line chart.
 pub(crate) struct Series {
     pub(crate) name: String,
@@ -91,7 +139,41 @@ where
         }
     };
     let (x0, x1) = pad(x0, x1, log_x);
-    let (y0, y1) = pad(y0, y1, log_y);
+    let (y0, mut y1) = pad(y0, y1, log_y);
+    let (w, h) = area.dim_in_pixel();
+    let plot_px = (
+        w.saturating_sub(94).max(1) as f64,
+        h.saturating_sub(99).max(1) as f64,
+    );
+    let legend = legend_box(series, plot_px);
+    let to_rel = |x: f64, lo: f64, hi: f64, log: bool| {
+        if log {
+            (x.ln() - lo.ln()) / (hi.ln() - lo.ln())
+        } else {
+            (x - lo) / (hi - lo)
+        }
+    };
+    let corner = free_corner(series, legend, |(x, y)| {
+        (to_rel(x, x0, x1, log_x), to_rel(y, y0, y1, log_y))
+    });
+    let position = match corner {
+        Some(c) => c,
+        None => {
+            // No empty corner: raise the top of the y axis so the data leave a band for the legend.
+            let keep = (1.0 - legend.1 - 0.04).max(0.3);
+            if log_y {
+                y1 = (y0.ln() + (y1.ln() - y0.ln()) / keep).exp();
+            } else {
+                y1 = y0 + (y1 - y0) / keep;
+            }
+            SeriesLabelPosition::UpperRight
+        }
+    };
+    // Iteration counts and other integer x data get integer tick labels only.
+    let integer_x = !log_x
+        && series
+            .iter()
+            .all(|s| s.points.iter().all(|p| p.0.fract() == 0.0));
     macro_rules! draw {
         ($xr:expr, $yr:expr) => {{
             let mut chart = ChartBuilder::on(area)
@@ -108,8 +190,12 @@ where
                 .x_label_formatter(&|v| {
                     if log_x {
                         format!("{v:.1e}")
-                    } else {
+                    } else if integer_x && (v - v.round()).abs() > 1e-9 {
+                        String::new()
+                    } else if integer_x {
                         format!("{v:.0}")
+                    } else {
+                        format!("{v:.2}")
                     }
                 })
                 .y_label_formatter(&|v| {
@@ -133,6 +219,7 @@ where
             }
             chart
                 .configure_series_labels()
+                .position(position.clone())
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))

@@ -132,7 +132,9 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
 
     let _ = writeln!(
         md,
-        "\n## Percent change of PUDQ-RTR's RPE-L relative to each isotropic baseline\n"
+        "\n## Percent change of PUDQ-RTR's RPE-L relative to each other solver column\n\n\
+         (sesync and cartan-sync minimize the isotropic objective; lm-se2 the same anisotropic \
+         objective as PUDQ-RTR; `:odometry` columns start from the odometry composition.)\n"
     );
     let mut h = String::from("| Dataset | sigma_w |");
     let mut r2 = String::from("|---|---|");

@@ -23,20 +23,20 @@ pub(crate) struct SolveArgs {
     #[arg(long)]
     output: Option<PathBuf>,
     /// Initialization (`file` = the VERTEX poses of the input).
-    #[arg(long, default_value = "chordal", value_parser = parse_init)]
+    #[arg(long, value_enum, default_value_t = InitMethod::Chordal)]
     init: InitMethod,
     /// Seed of the random initialization.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// How the stored information matrices are read: se2 or euclidean (pudq-rtr, lm-se2), isotropic
     /// (lm-se2: SE-Sync's weights).
-    #[arg(long, default_value = "se2")]
-    information: String,
+    #[arg(long, value_enum, default_value_t = lm::Weights::Se2)]
+    information: lm::Weights,
     /// lm-se2 only: lm (Levenberg-Marquardt) or gn (Gauss-Newton).
-    #[arg(long, default_value = "lm")]
-    lm_method: String,
+    #[arg(long, value_enum, default_value_t = lm::Method::LevenbergMarquardt)]
+    lm_method: lm::Method,
     /// tCG preconditioner (`none` is the paper's unpreconditioned method).
-    #[arg(long, default_value = "cholesky", value_parser = parse_preconditioner)]
+    #[arg(long, value_enum, default_value_t = Preconditioner::Cholesky)]
     preconditioner: Preconditioner,
     /// Gradient-norm tolerance eps_g.
     #[arg(long, default_value_t = 1e-2)]
@@ -74,12 +74,6 @@ pub(crate) const SOLVERS: [&str; 6] = [
 /// Largest graph `cayley-sdp` accepts (clarabel needs minutes beyond ~150 poses).
 const CAYLEY_MAX_POSES: usize = 1000;
 
-pub(crate) fn parse_init(s: &str) -> Result<InitMethod, String> {
-    s.parse()
-}
-fn parse_preconditioner(s: &str) -> Result<Preconditioner, String> {
-    s.parse()
-}
 /// Prints one manopt-style line per outer iteration.
 pub(crate) fn print_iteration(i: &rtr::IterInfo) -> bool {
     if i.k == 0 {
@@ -296,14 +290,10 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
     let t = Instant::now();
     let init = posegraph::initialize(g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();
-    let method = match a.lm_method.as_str() {
-        "lm" => lm::Method::LevenbergMarquardt,
-        "gn" => lm::Method::GaussNewton,
-        other => return Err(format!("unknown --lm-method '{other}' (expected lm or gn)").into()),
-    };
+    let method = a.lm_method;
     let s = lm::LmSettings {
         method,
-        weights: a.information.parse()?,
+        weights: a.information,
         grad_tol: a.grad_tol,
         max_iterations: a.max_iterations.min(100_000),
         ..Default::default()
@@ -318,8 +308,8 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         a.input.display(),
         a.init.name(),
         init_s,
-        a.information,
-        a.lm_method,
+        a.information.name(),
+        a.lm_method.name(),
         r.report.iterations,
         r.factorizations,
         r.report.cost,
@@ -338,7 +328,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
     let summary = json!({
         "solver": "lm-se2", "iterations": r.report.iterations, "inner_iterations": r.factorizations,
         "cost": r.report.cost, "grad_norm": r.report.grad_norm, "time_s": p.total, "stop": r.report.stop.name(),
-        "init": a.init.name(), "init_time_s": init_s, "information": a.information, "method": a.lm_method,
+        "init": a.init.name(), "init_time_s": init_s, "information": a.information.name(), "method": a.lm_method.name(),
         "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
     });
     Ok((r.poses, summary))
@@ -386,7 +376,15 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
 
 /// PUDQ-RTR (Algorithm 1).
 fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
-    let information: InformationModel = a.information.parse()?;
+    let information = match a.information {
+        lm::Weights::Se2 => InformationModel::Se2,
+        lm::Weights::Euclidean => InformationModel::Euclidean,
+        lm::Weights::Isotropic => {
+            return Err(
+                "pudq-rtr reads --information se2 or euclidean (isotropic is lm-se2's)".into(),
+            );
+        }
+    };
     let t = Instant::now();
     let init = posegraph::initialize(g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();

@@ -689,7 +689,8 @@ fn a_killed_child_is_a_failed_row() {
         // Only a `pgo solve` child (the sweep also runs git for its code version).
         for pid in pids.split_whitespace() {
             let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            if String::from_utf8_lossy(&cmd).contains("solve") {
+            // After exec: argv[1] is the subcommand (a fork before exec still shows `table1`).
+            if cmd.split(|&b| b == 0).nth(1) == Some(b"solve".as_slice()) {
                 killed = Command::new("kill")
                     .args(["-9", pid])
                     .status()
@@ -732,4 +733,22 @@ fn a_second_sweep_on_the_same_folder_is_refused() {
     );
     drop(lock);
     summary(&pgo(&table1_args(&o, &dd)));
+}
+
+/// The names the JSON summaries print are the names the CLI parses (clap derives the parsers).
+#[test]
+fn enum_names_in_summaries_are_the_cli_names() {
+    use clap::ValueEnum;
+    fn check<T: ValueEnum>(name: impl Fn(&T) -> &'static str) {
+        for v in T::value_variants() {
+            let pv = v.to_possible_value().unwrap();
+            assert_eq!(pv.get_name(), name(v));
+            assert!(T::from_str(name(v), false).is_ok());
+        }
+    }
+    check(posegraph::InitMethod::name);
+    check(pudq_pgo::InformationModel::name);
+    check(pudq_pgo::Preconditioner::name);
+    check(lm::Weights::name);
+    check(lm::Method::name);
 }

@@ -32,7 +32,7 @@ use std::time::Instant;
 use thiserror::Error;
 
 /// How the stored information is read.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Weights {
     /// se(2) Lie-algebra information (the default, as PUDQ-RTR's `se2`).
     Se2,
@@ -42,27 +42,36 @@ pub enum Weights {
     Isotropic,
 }
 
-impl std::str::FromStr for Weights {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "se2" => Ok(Weights::Se2),
-            "euclidean" => Ok(Weights::Euclidean),
-            "isotropic" => Ok(Weights::Isotropic),
-            _ => Err(format!(
-                "unknown information reading '{s}' (expected se2, euclidean or isotropic)"
-            )),
+/// Gauss-Newton or Levenberg-Marquardt.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Method {
+    /// Levenberg-Marquardt with Nielsen's damping update.
+    #[value(name = "lm")]
+    LevenbergMarquardt,
+    /// Undamped Gauss-Newton.
+    #[value(name = "gn")]
+    GaussNewton,
+}
+
+impl Method {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::LevenbergMarquardt => "lm",
+            Method::GaussNewton => "gn",
         }
     }
 }
 
-/// Gauss-Newton or Levenberg-Marquardt.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Method {
-    /// Levenberg-Marquardt with Nielsen's damping update.
-    LevenbergMarquardt,
-    /// Undamped Gauss-Newton.
-    GaussNewton,
+impl Weights {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Weights::Se2 => "se2",
+            Weights::Euclidean => "euclidean",
+            Weights::Isotropic => "isotropic",
+        }
+    }
 }
 
 /// Settings.

@@ -13,7 +13,7 @@ use rand::{RngExt, SeedableRng};
 use std::collections::VecDeque;
 
 /// How to initialize the vertex poses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum InitMethod {
     /// Chordal relaxation of the rotations, then linear least squares for the translations.
     Chordal,
@@ -23,21 +23,6 @@ pub enum InitMethod {
     Random,
     /// The poses stored in the file itself.
     File,
-}
-
-impl std::str::FromStr for InitMethod {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "chordal" => Ok(InitMethod::Chordal),
-            "odometry" => Ok(InitMethod::Odometry),
-            "random" => Ok(InitMethod::Random),
-            "file" => Ok(InitMethod::File),
-            _ => Err(format!(
-                "unknown initialization '{s}' (expected chordal, odometry, random or file)"
-            )),
-        }
-    }
 }
 
 impl InitMethod {

@@ -26,7 +26,7 @@ use pudq::{Pose2, Pudq, euclidean_to_pudq_info, se2_to_pudq_info};
 use thiserror::Error;
 
 /// How the 3x3 information matrix stored in a g2o file is interpreted.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum InformationModel {
     /// The stored matrix is se(2) Lie-algebra information in `(x, y, theta)` order:
     /// `Omega_p = 4 B Omega_s B^T` (eq. 91). The default: it reproduces Table I.
@@ -34,19 +34,6 @@ pub enum InformationModel {
     /// The stored matrix is information of the Euclidean error vector `(t, theta)`, converted by
     /// eq. 86 at the measurement's heading.
     Euclidean,
-}
-
-impl std::str::FromStr for InformationModel {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "se2" => Ok(InformationModel::Se2),
-            "euclidean" => Ok(InformationModel::Euclidean),
-            _ => Err(format!(
-                "unknown information model '{s}' (expected se2 or euclidean)"
-            )),
-        }
-    }
 }
 
 impl InformationModel {
@@ -72,7 +59,7 @@ impl InformationModel {
 }
 
 /// Preconditioner of the tCG inner solver.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preconditioner {
     /// None: the paper's unpreconditioned tCG.
     None,
@@ -80,20 +67,6 @@ pub enum Preconditioner {
     Jacobi,
     /// Sparse Cholesky factorization of the Gauss-Newton matrix (faer), refactored each iteration.
     Cholesky,
-}
-
-impl std::str::FromStr for Preconditioner {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "none" => Ok(Preconditioner::None),
-            "jacobi" => Ok(Preconditioner::Jacobi),
-            "cholesky" => Ok(Preconditioner::Cholesky),
-            _ => Err(format!(
-                "unknown preconditioner '{s}' (expected none, jacobi or cholesky)"
-            )),
-        }
-    }
 }
 
 impl Preconditioner {

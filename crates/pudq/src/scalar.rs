@@ -41,7 +41,7 @@ pub fn wrap_angle(a: f64) -> f64 {
     if a > -PI && a <= PI {
         return a;
     }
-    if !(a.abs() < 8.0 * PI) {
+    if a.abs() >= 8.0 * PI || a.is_nan() {
         let (s, c) = a.sin_cos();
         let w = s.atan2(c);
         return if w == -PI { PI } else { w };
