@@ -61,6 +61,9 @@ pub enum NoiseModel {
     Lie,
 }
 
+/// Largest graph the generator makes (10^8 poses take tens of GiB to solve).
+pub const MAX_POSES: usize = 100_000_000;
+
 /// Degrees of freedom of the Wishart distribution (Sec. VI-A).
 pub const WISHART_DOF: usize = 10;
 
@@ -300,9 +303,10 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
         .map_err(|e| GenError::Io(format!("{}: {e}", spec.out.display())))?;
     let truth = match &spec.source {
         GraphSource::Preset(p) => {
-            if p.n < 2 {
+            if p.n < 2 || p.n > MAX_POSES {
                 return Err(GenError::Invalid(format!(
-                    "--n {}: a pose graph needs at least 2 poses",
+                    "--n {}: a pose graph needs at least 2 poses, and the generator makes at most \
+                     {MAX_POSES:e}",
                     p.n
                 )));
             }

@@ -114,7 +114,8 @@ pub enum GraphError {
     /// An initial guess or a ground truth was asked of a file whose vertices only edges name.
     #[error(
         "{file}: {implied} vertices (e.g. id {example}) have no VERTEX line, so the file holds no poses \
-         for them: use --init chordal or odometry, or give a file that declares every vertex"
+         for them (an edge-only file): start a solve from chordal or odometry initialization instead \
+         of --init file; a ground truth or an estimate must declare every vertex"
     )]
     NoPoses {
         /// The file.

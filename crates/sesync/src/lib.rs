@@ -300,6 +300,11 @@ pub fn solve(
     settings: &SyncSettings,
 ) -> Result<SyncResult, SyncError> {
     settings.rtr.validate()?;
+    if let Some(t) = settings.time_limit
+        && (t.is_nan() || t <= 0.0)
+    {
+        return Err(SyncError::Invalid(format!("time_limit = {t}: must be > 0")));
+    }
     if settings.r0 < 2 || settings.rmax < settings.r0 {
         return Err(SyncError::Invalid(format!(
             "need 2 <= r0 <= rmax, got r0 = {}, rmax = {}",
