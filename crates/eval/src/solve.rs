@@ -56,16 +56,21 @@ pub(crate) struct SolveArgs {
     /// Print one line per outer iteration.
     #[arg(long)]
     verbose: bool,
+    /// sesync, cartan-sync, cpl-sync: return the rounded estimate without the local polish (SE-Sync
+    /// C++'s output).
+    #[arg(long)]
+    no_polish: bool,
     #[command(flatten)]
     read: ReadArgs,
 }
 
 /// The `pgo solve --solver` names. `cayley-sdp` (the Cayley-map relaxation of `crates/cayley`)
 /// minimizes a different objective and is practical only up to ~100-150 poses.
-pub(crate) const SOLVERS: [&str; 6] = [
+pub(crate) const SOLVERS: [&str; 7] = [
     "pudq-rtr",
     "sesync",
     "cartan-sync",
+    "cpl-sync",
     "sdp-exact",
     "lm-se2",
     "cayley-sdp",
@@ -124,25 +129,32 @@ fn write_trace(path: &Path, history: &[rtr::IterInfo]) -> std::io::Result<()> {
     w.flush()
 }
 
+/// With `--truth`: adds `rpe_l`, `rpe_e`, `ate` (each with `suffix`) of `poses` to the summary.
 fn add_truth_metrics(
     a: &SolveArgs,
     g: &PoseGraph,
     poses: &[pudq::Pose2],
     summary: &mut serde_json::Value,
+    suffix: &str,
 ) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(tp) = &a.truth {
         let truth = read(tp, &a.read, false)?;
         let (m, _) = metrics(&g.with_poses(poses), &truth)?;
         println!(
-            "  vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+            "  {}vs {}: RPE-L {:.6e}, RPE-E {:.6e}, ATE {:.6e}",
+            if suffix.is_empty() {
+                ""
+            } else {
+                "before polish "
+            },
             tp.display(),
             m.rpe_l,
             m.rpe_e,
             m.ate
         );
-        summary["rpe_l"] = json!(m.rpe_l);
-        summary["rpe_e"] = json!(m.rpe_e);
-        summary["ate"] = json!(m.ate);
+        summary[format!("rpe_l{suffix}")] = json!(m.rpe_l);
+        summary[format!("rpe_e{suffix}")] = json!(m.rpe_e);
+        summary[format!("ate{suffix}")] = json!(m.ate);
     }
     Ok(())
 }
@@ -178,7 +190,12 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
         let mut s = sesync::SyncSettings::default();
         s.rtr.grad_tol = a.grad_tol;
         s.time_limit = a.time_limit;
-        let r = sesync::solve(g, form, &s)?;
+        s.polish = !a.no_polish;
+        let r = if a.solver == "cpl-sync" {
+            sesync::complex::solve(g, &s)?
+        } else {
+            sesync::solve(g, form, &s)?
+        };
         if a.verbose {
             for (rank, h) in &r.histories {
                 println!("rank {rank}:");
@@ -189,15 +206,24 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
         }
         let t = &r.time;
         println!(
-            "{}: {} staircase: {} at rank {}, lambda_min {:.3e}, SDP value {:.10e}, rounded cost {:.10e}, relative gap bound {:.3e}; {} iterations, {} inner; {:.3} s (data {:.3}, init {:.3}, staircase {:.3}, certification {:.3}, rounding {:.3})",
+            "{}: {} staircase: {} at rank {}, lambda_min {:.3e} (>= {:.3e}), SDP value {:.10e}, rounded cost {:.10e}, polished {}, lower bound {:.10e}, relative gap {:.3e}, {}; {} iterations, {} inner; {:.3} s (data {:.3}, init {:.3}, staircase {:.3}, certification {:.3}, rounding and polish {:.3})",
             a.input.display(),
             a.solver,
             r.outcome.name(),
             r.rank,
             r.lambda_min,
+            r.lambda_min_lower,
             r.sdp_value,
             r.rounded_cost,
+            r.polished_cost
+                .map_or("off".to_string(), |c| format!("{c:.10e}")),
+            r.lower_bound,
             r.relative_gap,
+            if r.certified {
+                "certified global minimum"
+            } else {
+                "NOT certified"
+            },
             r.iterations,
             r.inner_iterations,
             t.total,
@@ -220,14 +246,19 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
             write_trace(trace, &all).map_err(|e| format!("{}: {e}", trace.display()))?;
         }
         let last = r.histories.last().and_then(|(_, h)| h.last());
-        let summary = json!({
+        let mut summary = json!({
             "solver": a.solver, "iterations": r.iterations, "inner_iterations": r.inner_iterations,
-            "cost": r.rounded_cost, "sdp_value": r.sdp_value, "grad_norm": last.map(|i| i.grad_norm),
+            "cost": r.cost, "rounded_cost": r.rounded_cost, "polished_cost": r.polished_cost,
+            "sdp_value": r.sdp_value, "grad_norm": last.map(|i| i.grad_norm),
             "time_s": t.total, "stop": r.outcome.name(), "certified": r.certified,
-            "lambda_min": r.lambda_min, "rank": r.rank, "relative_gap": r.relative_gap,
-            "lower_bound": r.lower_bound,
+            "relaxation_solved": r.relaxation_solved, "relaxation_exact": r.relaxation_exact,
+            "lambda_min": r.lambda_min, "lambda_min_lower": r.lambda_min_lower, "rank": r.rank,
+            "relative_gap": r.relative_gap, "lower_bound": r.lower_bound,
             "time_split": {"data": t.data, "init": t.init, "staircase": t.staircase, "certification": t.certification, "rounding": t.rounding},
         });
+        if r.polished_cost.is_some() {
+            add_truth_metrics(a, g, &r.rounded_poses, &mut summary, "_unpolished")?;
+        }
         (r.poses, summary)
     };
     Ok((poses, summary))
@@ -369,7 +400,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     if let Some(out) = &a.output {
         posegraph::write_g2o(&g.with_poses(&poses), out)?;
     }
-    add_truth_metrics(&a, &g, &poses, &mut summary)?;
+    add_truth_metrics(&a, &g, &poses, &mut summary, "")?;
     summary["status"] = json!("ok");
     Ok(summary)
 }
@@ -397,6 +428,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         },
         information,
         preconditioner: a.preconditioner,
+        ..Default::default()
     };
     let mut printer = print_iteration;
     let mut silent = rtr::Silent;

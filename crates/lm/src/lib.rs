@@ -90,6 +90,13 @@ pub struct LmSettings {
     pub lambda0: f64,
     /// Maximum iterations. Default 200.
     pub max_iterations: usize,
+    /// Scale `grad_tol` to the data (as [`rtr::DataScale`]), so that multiplying every information
+    /// matrix by a constant gives the same estimate. Default true (a no-op on data whose cost per
+    /// measurement is between 0.1 and 100, e.g. every published trial).
+    pub scale_tolerances: bool,
+    /// Which estimate judges the data's scale. Default [`posegraph::ScaleReference::Chordal`]; pass
+    /// `Start` when the initial estimate is the chordal initialization.
+    pub scale_reference: posegraph::ScaleReference,
 }
 
 impl Default for LmSettings {
@@ -101,6 +108,8 @@ impl Default for LmSettings {
             rel_decrease_tol: 1e-10,
             lambda0: 1e-8,
             max_iterations: 200,
+            scale_tolerances: true,
+            scale_reference: posegraph::ScaleReference::Chordal,
         }
     }
 }
@@ -325,6 +334,14 @@ pub fn solve(
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
         (f, gn)
     };
+    let grad_tol = if settings.scale_tolerances {
+        let reference = settings.scale_reference.poses(graph, init)?;
+        graph
+            .data_scale(problem.cost(&reference))
+            .grad_tol(settings.grad_tol)
+    } else {
+        settings.grad_tol
+    };
     let t = Instant::now();
     let (mut f, mut gnorm) = linearize(&x, &mut values, &mut g, &mut diag);
     prof.linearize += t.elapsed().as_secs_f64();
@@ -352,7 +369,7 @@ pub fn solve(
             stop = Some(rtr::StopReason::NonFinite);
             break;
         }
-        if gnorm <= settings.grad_tol {
+        if gnorm <= grad_tol {
             stop = Some(rtr::StopReason::GradientTolerance);
             break;
         }
@@ -439,9 +456,7 @@ pub fn solve(
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
             }
-            if (f_old - f).abs() <= settings.rel_decrease_tol * f_old.abs()
-                && gnorm > settings.grad_tol
-            {
+            if (f_old - f).abs() <= settings.rel_decrease_tol * f_old.abs() && gnorm > grad_tol {
                 stop = Some(rtr::StopReason::RelativeDecrease);
             }
         } else {
@@ -478,6 +493,7 @@ pub fn solve(
             inner_iterations: factorizations,
             cost: f,
             grad_norm: gnorm,
+            grad_tol,
             history,
             time_s: prof.total,
         },

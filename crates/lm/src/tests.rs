@@ -96,10 +96,13 @@ fn lm_and_gauss_newton_reach_the_pudq_rtr_minimum() {
     };
     let reference = pudq_pgo::solve(&g, &init, &tight, &mut rtr::Silent).unwrap();
     for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
+        // An absolute 1e-7 (this small-noise graph's cost per measurement is far below 0.1, where
+        // the data scaling would tighten the tolerance further, below what rounding allows).
         let s = LmSettings {
             method,
             grad_tol: 1e-7,
             rel_decrease_tol: 0.0,
+            scale_tolerances: false,
             ..Default::default()
         };
         let r = solve(&g, &init, &s, &mut rtr::Silent).unwrap();

@@ -117,6 +117,32 @@ impl PoseGraph {
         self.vertices[e.j].id.abs_diff(self.vertices[e.i].id) != 1
     }
 
+    /// A typical information entry: the median over edges of the largest diagonal entry of the
+    /// information (1e2-1e5 on the published trials; 0 for a graph without edges). It scales with
+    /// the information, so solvers can state absolute tolerances relative to it.
+    pub fn information_scale(&self) -> f64 {
+        let mut d: Vec<f64> = self
+            .edges
+            .iter()
+            .map(|e| e.information.diagonal().max())
+            .collect();
+        if d.is_empty() {
+            return 0.0;
+        }
+        let mid = d.len() / 2;
+        *d.select_nth_unstable_by(mid, f64::total_cmp).1
+    }
+
+    /// The data scale of this graph for the trust region's scale-free tolerances, judged at an
+    /// estimate of cost `reference_cost` (a good one: the chordal initialization).
+    pub fn data_scale(&self, reference_cost: f64) -> rtr::DataScale {
+        rtr::DataScale {
+            measurements: self.num_edges(),
+            information_scale: self.information_scale(),
+            tolerance_factor: rtr::tolerance_factor(reference_cost, self.num_edges()),
+        }
+    }
+
     /// Number of loop-closure edges.
     pub fn num_loop_closures(&self) -> usize {
         self.edges

@@ -37,6 +37,31 @@ impl InitMethod {
     }
 }
 
+/// Which estimate judges the data's scale for the scale-free tolerances ([`rtr::DataScale`]): a good
+/// one, so the chordal initialization.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ScaleReference {
+    /// The solver's starting poses: use when they are the chordal initialization (no extra work).
+    Start,
+    /// The chordal initialization, computed for the purpose (the default: right for any start).
+    #[default]
+    Chordal,
+}
+
+impl ScaleReference {
+    /// The reference poses for a solve of `graph` from `start`.
+    pub fn poses<'a>(
+        &self,
+        graph: &PoseGraph,
+        start: &'a [Pose2],
+    ) -> Result<std::borrow::Cow<'a, [Pose2]>, GraphError> {
+        Ok(match self {
+            ScaleReference::Start => std::borrow::Cow::Borrowed(start),
+            ScaleReference::Chordal => std::borrow::Cow::Owned(chordal_initialization(graph)?),
+        })
+    }
+}
+
 /// Computes an initial estimate with the given method (`seed` is used by `Random` only). `File` on a
 /// graph with implied vertices (an edge-only file) is an error: such a file holds no poses.
 pub fn initialize(

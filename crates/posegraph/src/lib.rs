@@ -15,7 +15,8 @@ pub mod synthetic;
 pub use error::{GraphError, LineError};
 pub use graph::{Edge, PoseGraph, Vertex, isotropic_weights};
 pub use init::{
-    InitMethod, chordal_initialization, initialize, odometry_initialization, random_initialization,
+    InitMethod, ScaleReference, chordal_initialization, initialize, odometry_initialization,
+    random_initialization,
 };
 pub use io::{ReadOptions, parse_g2o, read_g2o, write_g2o, write_g2o_to};
 pub use metrics::{Metrics, align_rigid, ate, evaluate, rpe_e, rpe_l};

@@ -211,13 +211,22 @@ impl SpdFactor {
 
     /// Solves `A x = b` in place (the factorization must be valid).
     pub fn solve_in_place(&self, rhs: &mut [f64]) {
+        self.solve_many_in_place(rhs, 1);
+    }
+
+    /// Solves `A X = B` in place for `ncols` right-hand sides stored column-major (`rhs.len()` is
+    /// `dim * ncols`): one pass over the factor for all of them.
+    pub fn solve_many_in_place(&self, rhs: &mut [f64], ncols: usize) {
         debug_assert!(self.valid);
-        let n = rhs.len();
+        if ncols == 0 {
+            return;
+        }
+        let n = rhs.len() / ncols;
         let llt = LltRef::new(&self.symbolic, &self.numeric);
-        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq));
         llt.solve_in_place_with_conj(
             Conj::No,
-            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            MatMut::from_column_major_slice_mut(rhs, n, ncols),
             Par::Seq,
             MemStack::new(&mut buf),
         );
@@ -262,9 +271,22 @@ mod tests {
         let rhs: Vec<f64> = (0..6).map(|k| k as f64 - 2.5).collect();
         let mut x = rhs.clone();
         pat.factor(&v).unwrap().solve_in_place(&mut x);
-        let xd = dense.lu().solve(&nalgebra::DVector::from_vec(rhs)).unwrap();
+        let xd = dense
+            .lu()
+            .solve(&nalgebra::DVector::from_vec(rhs.clone()))
+            .unwrap();
         for k in 0..6 {
             assert!((x[k] - xd[k]).abs() < 1e-12, "{k}: {} vs {}", x[k], xd[k]);
+        }
+        // Several right-hand sides at once give the same columns.
+        let mut many: Vec<f64> = rhs
+            .iter()
+            .copied()
+            .chain(rhs.iter().map(|v| 2.0 * v))
+            .collect();
+        pat.factor(&v).unwrap().solve_many_in_place(&mut many, 2);
+        for k in 0..6 {
+            assert!((many[k] - xd[k]).abs() < 1e-12 && (many[6 + k] - 2.0 * xd[k]).abs() < 1e-12);
         }
     }
 

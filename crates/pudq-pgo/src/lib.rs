@@ -90,6 +90,13 @@ pub struct PgoSettings {
     pub information: InformationModel,
     /// tCG preconditioner. Default: [`Preconditioner::Cholesky`] (fastest, measured; see README).
     pub preconditioner: Preconditioner,
+    /// Scale the absolute RTR settings to the data ([`rtr::DataScale`] from the graph), so that
+    /// multiplying every information matrix by a constant gives the same estimate. Default true (a
+    /// no-op on every published trial). Ignored when `rtr.data_scale` is set.
+    pub scale_tolerances: bool,
+    /// Which estimate judges the data's scale. Default [`posegraph::ScaleReference::Chordal`]; pass
+    /// `Start` when the initial estimate is the chordal initialization.
+    pub scale_reference: posegraph::ScaleReference,
 }
 
 impl Default for PgoSettings {
@@ -98,6 +105,8 @@ impl Default for PgoSettings {
             rtr: rtr::Settings::default(),
             information: InformationModel::Se2,
             preconditioner: Preconditioner::Cholesky,
+            scale_tolerances: true,
+            scale_reference: posegraph::ScaleReference::Chordal,
         }
     }
 }
@@ -434,7 +443,13 @@ pub fn solve(
     let mut problem = PudqPgo::new(graph, settings.information, settings.preconditioner)?;
     let setup_time_s = start.elapsed().as_secs_f64();
     let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
-    let report = rtr::solve(&mut problem, x0, &settings.rtr, observer)?;
+    let mut rs = settings.rtr.clone();
+    if settings.scale_tolerances && rs.data_scale.is_none() {
+        let reference = settings.scale_reference.poses(graph, init)?;
+        let pudqs: Vec<Pudq> = reference.iter().map(Pudq::from_pose).collect();
+        rs.data_scale = Some(graph.data_scale(rtr::Problem::cost(&mut problem, &pudqs)));
+    }
+    let report = rtr::solve(&mut problem, x0, &rs, observer)?;
     let poses = report.x.iter().map(Pudq::to_pose).collect();
     Ok(PgoResult {
         poses,

@@ -227,6 +227,7 @@ fn robust_to_pi_rotations_coincident_poses_and_extreme_information() {
                         max_iterations: 200,
                         ..Default::default()
                     },
+                    ..Default::default()
                 };
                 let r = solve(&g, &start, &s, &mut rtr::Silent).unwrap();
                 assert!(

@@ -96,6 +96,70 @@ pub struct Settings {
     /// rounding level of `f`. manopt uses 1e3; that shift can exceed the predicted decrease on
     /// large-cost problems and make rho accept steps the cost does not confirm. Default `10`.
     pub rho_regularization: f64,
+    /// Scale the absolute quantities (`grad_tol`, `delta0`, `delta_max`) to the data, so that
+    /// multiplying every information matrix by a constant gives the same iterates (see
+    /// [`DataScale`]). Default `None` (the settings are used as given).
+    pub data_scale: Option<DataScale>,
+}
+
+/// What makes the absolute settings scale with the data.
+///
+/// PGO costs are sums of whitened squared residuals: with information that whitens them (every
+/// published trial) the cost per measurement `f / m` of a good estimate (the chordal
+/// initialization: 2-10 on the published trials) lies in `[0.1, 100]`, and `grad_tol` (the paper's
+/// `eps_g = 1e-2`) is used as given. Multiplying every information matrix by `s` multiplies `f`, the
+/// gradient and the Hessian by `s`, so the test `||grad|| <= grad_tol` alone passes at once for
+/// small `s` and never for large `s`. The caller therefore judges the data once, at a good estimate
+/// (`tolerance_factor`, from [`tolerance_factor`]: `f / m` over the nearer band edge outside the
+/// band, 1 inside), and the tolerance is `grad_tol * tolerance_factor`, floored at
+/// [`DataScale::grad_floor`] (the gradient of residuals at the rounding level, which lets
+/// zero-residual problems stop). The factor is fixed for the run: judged at the current iterate, it
+/// would also loosen the test at bad stationary points (random starts reach `f / m` of 5e3). The
+/// radii, measured in the preconditioner's norm (which scales with `sqrt(s)`), are multiplied by
+/// [`DataScale::radius_factor`]: 1 for every published trial.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DataScale {
+    /// Number of measurements `m` (edges).
+    pub measurements: usize,
+    /// A typical information entry of the data (e.g. the median over edges of the largest diagonal
+    /// entry of the information), in the units of the cost.
+    pub information_scale: f64,
+    /// The factor of the absolute tolerances ([`tolerance_factor`] of a good estimate's cost).
+    pub tolerance_factor: f64,
+}
+
+impl DataScale {
+    /// The gradient floor `1e-12 * information_scale * sqrt(m)`.
+    pub fn grad_floor(&self) -> f64 {
+        1e-12 * self.information_scale * (self.measurements as f64).sqrt()
+    }
+
+    /// The factor of the trust-region radii, `sqrt(max(1, information_scale / 1e8))` (the published
+    /// trials' median information is 1e2-1e5).
+    pub fn radius_factor(&self) -> f64 {
+        (self.information_scale / 1e8).max(1.0).sqrt()
+    }
+
+    /// The gradient tolerance: `grad_tol * tolerance_factor`, floored.
+    pub fn grad_tol(&self, grad_tol: f64) -> f64 {
+        (grad_tol * self.tolerance_factor).max(self.grad_floor())
+    }
+}
+
+/// The factor of the absolute tolerances for an estimate of cost `cost` over `m` measurements: 1
+/// while `f / m` is in `[0.1, 100]`, else `f / m` divided by the nearer band edge (see
+/// [`DataScale`]).
+pub fn tolerance_factor(cost: f64, measurements: usize) -> f64 {
+    let q = cost.abs() / measurements.max(1) as f64;
+    if !q.is_finite() {
+        1.0
+    } else if q < 0.1 {
+        q / 0.1
+    } else if q > 100.0 {
+        q / 100.0
+    } else {
+        1.0
+    }
 }
 
 impl Default for Settings {
@@ -112,6 +176,7 @@ impl Default for Settings {
             time_limit: None,
             rel_decrease_tol: None,
             rho_regularization: 10.0,
+            data_scale: None,
         }
     }
 }
@@ -294,6 +359,9 @@ pub struct Report<P> {
     pub cost: f64,
     /// Final gradient norm.
     pub grad_norm: f64,
+    /// The gradient tolerance in force at the final iterate (`grad_tol`, scaled by
+    /// [`Settings::data_scale`] when set).
+    pub grad_tol: f64,
     /// Per-iteration history, starting with iteration 0.
     pub history: Vec<IterInfo>,
     /// Wall time in seconds.
@@ -431,7 +499,13 @@ pub fn solve<P: Problem>(
     let mut grad = vec![0.0; n];
     let mut f = problem.linearize(&x, &mut grad);
     let mut grad_norm = dot(&grad, &grad).sqrt();
-    let mut radius = settings.delta0;
+    let radius_factor = settings.data_scale.map_or(1.0, |d| d.radius_factor());
+    let delta_max = settings.delta_max * radius_factor;
+    let grad_tol = match settings.data_scale {
+        Some(d) => d.grad_tol(settings.grad_tol),
+        None => settings.grad_tol,
+    };
+    let mut radius = settings.delta0 * radius_factor;
     let mut tcg = Tcg::new(n);
     let mut history = vec![IterInfo {
         k: 0,
@@ -457,7 +531,7 @@ pub fn solve<P: Problem>(
             stop = Some(StopReason::NonFinite);
             break;
         }
-        if grad_norm <= settings.grad_tol {
+        if grad_norm <= grad_tol {
             stop = Some(StopReason::GradientTolerance);
             break;
         }
@@ -494,7 +568,7 @@ pub fn solve<P: Problem>(
         if rho < 0.25 || !rho.is_finite() {
             radius *= 0.25;
         } else if rho > 0.75 && tcg_stop.on_boundary() {
-            radius = (2.0 * radius).min(settings.delta_max);
+            radius = (2.0 * radius).min(delta_max);
         }
         // eq. 18: accept when the model agrees. Then f decreases (Lemma 4) up to the rounding guard
         // `reg` in rho, which lets converged iterates move by rounding-level amounts (as manopt).
@@ -534,6 +608,7 @@ pub fn solve<P: Problem>(
         inner_iterations: total_inner,
         cost: f,
         grad_norm,
+        grad_tol,
         history,
         time_s: start.elapsed().as_secs_f64(),
     })

@@ -13,6 +13,7 @@
 use nalgebra::{Matrix2, Vector2};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
+use std::sync::OnceLock;
 
 /// One isotropic measurement.
 #[derive(Clone, Debug)]
@@ -38,6 +39,28 @@ fn rot(theta: f64) -> Matrix2<f64> {
     Matrix2::new(c, -s, s, c)
 }
 
+/// A `B x B` block pattern with one diagonal block per vertex and one off-diagonal block per edge,
+/// with its symbolic Cholesky factorization.
+pub struct EdgePattern<const B: usize> {
+    /// The pattern.
+    pub pattern: BlockPattern<B>,
+    /// Slot and transposition flag of each edge's `(i, j)` block.
+    pub slots: Vec<(usize, bool)>,
+}
+
+impl<const B: usize> EdgePattern<B> {
+    /// The pattern of `edges` over `n` vertices.
+    pub fn new(n: usize, edges: &[IsoEdge]) -> Result<Self, GraphError> {
+        let mut b = BlockPatternBuilder::<B>::new(n);
+        let slots = edges
+            .iter()
+            .map(|e| b.push_off_diagonal(e.i, e.j))
+            .collect();
+        let pattern = b.build().map_err(GraphError::LinearAlgebra)?;
+        Ok(EdgePattern { pattern, slots })
+    }
+}
+
 /// The problem data and the cached Laplacian factorization.
 pub struct SyncData {
     /// Number of poses.
@@ -46,14 +69,10 @@ pub struct SyncData {
     pub edges: Vec<IsoEdge>,
     /// Pinned translation Laplacian `L(W~tau) + w e_0 e_0^T`, factored.
     lap_factor: SpdFactor,
-    /// Per-vertex 3x3 block pattern `(t_i, R_i)` used for `M`-based matrices.
-    pub pattern3: BlockPattern<3>,
-    /// Slot and transposition flag of each edge's `(i, j)` block in `pattern3`.
-    pub slots3: Vec<(usize, bool)>,
-    /// Per-vertex 2x2 block pattern of the rotational connection Laplacian.
-    pub pattern2: BlockPattern<2>,
-    /// Slot and transposition flag of each edge's `(i, j)` block in `pattern2`.
-    pub slots2: Vec<(usize, bool)>,
+    /// Per-vertex 3x3 block pattern `(t_i, R_i)` of `M`-based matrices, built on first use.
+    pattern3: OnceLock<Result<EdgePattern<3>, String>>,
+    /// Per-vertex 2x2 block pattern of the rotational connection Laplacian, built on first use.
+    pattern2: OnceLock<Result<EdgePattern<2>, String>>,
     /// Weight `w` pinning vertex 0's translation.
     pub pin: f64,
 }
@@ -93,33 +112,41 @@ impl SyncData {
             v1.add(slot, &nalgebra::Matrix1::new(-e.tau));
         }
         let lap_factor = p1.factor(&v1).map_err(GraphError::LinearAlgebra)?;
-        let mut b3 = BlockPatternBuilder::<3>::new(n);
-        let slots3 = edges
-            .iter()
-            .map(|e| b3.push_off_diagonal(e.i, e.j))
-            .collect();
-        let pattern3 = b3.build().map_err(GraphError::LinearAlgebra)?;
-        let mut b2 = BlockPatternBuilder::<2>::new(n);
-        let slots2 = edges
-            .iter()
-            .map(|e| b2.push_off_diagonal(e.i, e.j))
-            .collect();
-        let pattern2 = b2.build().map_err(GraphError::LinearAlgebra)?;
         Ok(SyncData {
             n,
             edges,
             lap_factor,
-            pattern3,
-            slots3,
-            pattern2,
-            slots2,
+            pattern3: OnceLock::new(),
+            pattern2: OnceLock::new(),
             pin,
         })
+    }
+
+    /// The 3x3-block pattern over `(t_i, R_i)` (built, with its symbolic factorization, on first use).
+    pub fn pattern3(&self) -> Result<&EdgePattern<3>, GraphError> {
+        self.pattern3
+            .get_or_init(|| EdgePattern::new(self.n, &self.edges).map_err(|e| e.to_string()))
+            .as_ref()
+            .map_err(|e| GraphError::LinearAlgebra(e.clone()))
+    }
+
+    /// The 2x2-block pattern over the rotations (built on first use).
+    pub fn pattern2(&self) -> Result<&EdgePattern<2>, GraphError> {
+        self.pattern2
+            .get_or_init(|| EdgePattern::new(self.n, &self.edges).map_err(|e| e.to_string()))
+            .as_ref()
+            .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
 
     /// Solves `(L(W~tau) + w e_0 e_0^T) s = b` in place.
     pub fn laplacian_solve(&self, b: &mut [f64]) {
         self.lap_factor.solve_in_place(b);
+    }
+
+    /// [`SyncData::laplacian_solve`] for `ncols` right-hand sides of length `n`, stored one after
+    /// another.
+    pub fn laplacian_solve_many(&self, b: &mut [f64], ncols: usize) {
+        self.lap_factor.solve_many_in_place(b, ncols);
     }
 
     /// `out = Y Q` for `Y` an `r x 2n` matrix stored column-major (vertex `i` in columns `2i, 2i+1`).
@@ -152,9 +179,7 @@ impl SyncData {
                 out[(2 * e.j + 1) * r + c] += k * (b1 - (a0 * rr[(0, 1)] + a1 * rr[(1, 1)]));
             }
         }
-        for c in 0..r {
-            self.laplacian_solve(&mut t[c * n..(c + 1) * n]);
-        }
+        self.laplacian_solve_many(&mut t, r);
         // - S V~ with S = T L^+: block i -= tau (S_j - S_i) t~^T.
         for e in &self.edges {
             for c in 0..r {

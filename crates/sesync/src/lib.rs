@@ -20,6 +20,7 @@
 use system_lapack as _;
 
 pub mod certify;
+pub mod complex;
 pub mod data;
 pub mod problem;
 pub mod sdp;
@@ -70,9 +71,23 @@ pub struct SyncSettings {
     pub precondition: bool,
     /// Wall-clock limit for the whole staircase, seconds. Default none.
     pub time_limit: Option<f64>,
-    /// Relative gap between the rounded cost and the certified SDP value below which the relaxation is
-    /// called exact (the estimate certified). Default 1e-6.
+    /// Relative tolerance of the certificate: the estimate is certified when its cost is within
+    /// `max(exactness_tol |cost|, abs tolerance)` of the rigorous lower bound. Default 1e-6.
     pub exactness_tol: f64,
+    /// Absolute tolerance of the certificate, in units of `information_scale * n` (the graph's
+    /// [`PoseGraph::information_scale`] times the number of poses): a bound gap of `2n sigma` with
+    /// `sigma ~ 1e-14 information_scale` (the rounding level of the certificate matrix) is then
+    /// inside it, so zero-residual problems certify; on the published trials it is 1e-7 to 1e-3,
+    /// far below the relative tolerance. Default 1e-12.
+    pub certify_abs_tol: f64,
+    /// Scale the absolute tolerances (`rtr.grad_tol`, `min_eig_tol`, the radii) to the data
+    /// ([`rtr::DataScale`]), so that multiplying every information matrix by a constant gives the same
+    /// estimate and decision. Default true (a no-op on every published trial).
+    pub scale_tolerances: bool,
+    /// Refine the rounded estimate by a local trust-region solve of the isotropic objective (the
+    /// rank-2 problem, i.e. `SO(2)^n` with optimal translations), kept when it lowers the cost, so the
+    /// output is a first-order critical point. Default true; `false` reproduces SE-Sync C++'s output.
+    pub polish: bool,
 }
 
 impl Default for SyncSettings {
@@ -93,6 +108,9 @@ impl Default for SyncSettings {
             precondition: true,
             time_limit: None,
             exactness_tol: 1e-6,
+            certify_abs_tol: 1e-12,
+            scale_tolerances: true,
+            polish: true,
         }
     }
 }
@@ -142,26 +160,42 @@ pub struct TimeSplit {
 /// Result of a staircase run.
 #[derive(Clone, Debug)]
 pub struct SyncResult {
-    /// The estimate (rounded rotations, optimal translations), anchor at its input pose.
+    /// The estimate (rounded, then polished when that lowered the cost), anchor at its input pose.
     pub poses: Vec<Pose2>,
-    /// How the run ended.
+    /// The rounded estimate before polish (SE-Sync C++'s output).
+    pub rounded_poses: Vec<Pose2>,
+    /// How the staircase ended.
     pub outcome: Outcome,
-    /// `true` when the SDP optimum is certified ([`Outcome::GlobalOpt`]) *and* the relaxation is exact:
-    /// the rounded estimate's cost is within [`SyncSettings::exactness_tol`] (relative) of the SDP
-    /// value, so the estimate is a certified global minimizer of the isotropic MLE.
+    /// `true` when the estimate is a certified global minimizer of the isotropic objective: its cost
+    /// is within `max(exactness_tol |cost|, certify_abs_tol information_scale n)` of
+    /// [`SyncResult::lower_bound`], a bound weak duality guarantees.
     pub certified: bool,
-    /// Estimate of `lambda_min(Q - Lambda(Y))` at the final rank.
+    /// The relaxation (SDP) was solved: `lambda_min(S) >= -eta` at the final rank
+    /// ([`Outcome::GlobalOpt`]).
+    pub relaxation_solved: bool,
+    /// The relaxation was solved and is exact here: the estimate attains the SDP value (within the
+    /// certificate's tolerance). `relaxation_solved && !relaxation_exact` is a relaxation that is not
+    /// tight for this instance (its optimum has rank above 2).
+    pub relaxation_exact: bool,
+    /// Estimate of `lambda_min(Q - Lambda(Y))` at the final rank (a Rayleigh quotient).
     pub lambda_min: f64,
+    /// A guaranteed lower estimate of `lambda_min(Q - Lambda(Y))` (see [`certify`]).
+    pub lambda_min_lower: f64,
     /// Final rank.
     pub rank: usize,
-    /// `F(Y) = tr(Q Y^T Y)` at the final rank: the SDP optimum when certified.
+    /// `F(Y) = tr(Q Y^T Y)` at the final rank: the SDP optimum when the relaxation was solved.
     pub sdp_value: f64,
     /// SE-Sync cost of the rounded estimate.
     pub rounded_cost: f64,
-    /// Lower bound on the MLE cost: the SDP value when certified (as SE-Sync reports it), otherwise the
-    /// dual bound `F(Y) + 2n lambda_min` (valid for an exact `lambda_min`).
+    /// SE-Sync cost of the polished estimate (`None` without polish).
+    pub polished_cost: Option<f64>,
+    /// SE-Sync cost of the returned estimate.
+    pub cost: f64,
+    /// Rigorous lower bound on the isotropic objective over all poses (weak duality, see
+    /// [`certify`]): `F(Y) + 2n min(0, lambda_min_lower)`.
     pub lower_bound: f64,
-    /// `(rounded_cost - lower_bound) / lower_bound`: relative suboptimality bound of the estimate.
+    /// `(cost - lower_bound) / max(|cost|, abs tolerance)`: relative suboptimality bound of the
+    /// estimate.
     pub relative_gap: f64,
     /// Total trust-region iterations over all ranks.
     pub iterations: usize,
@@ -174,12 +208,13 @@ pub struct SyncResult {
 }
 
 /// The preconditioner factor of SE-Sync's `RegularizedCholesky` option.
-fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFactor, GraphError> {
+pub(crate) fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFactor, GraphError> {
     match form {
         Formulation::Simplified => {
             let delta = data.lambda_max_bound(true) / 1e6;
-            let mut v = data.pattern2.values();
-            for (e, &(slot, transposed)) in data.edges.iter().zip(&data.slots2) {
+            let p2 = data.pattern2()?;
+            let mut v = p2.pattern.values();
+            for (e, &(slot, transposed)) in data.edges.iter().zip(&p2.slots) {
                 v.add(e.i, &(Matrix2::identity() * e.kappa));
                 v.add(e.j, &(Matrix2::identity() * e.kappa));
                 let b = -e.kappa * e.rot;
@@ -188,12 +223,13 @@ fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFactor, Graph
             for i in 0..data.n {
                 v.add(i, &(Matrix2::identity() * delta));
             }
-            data.pattern2.factor(&v).map_err(GraphError::LinearAlgebra)
+            p2.pattern.factor(&v).map_err(GraphError::LinearAlgebra)
         }
         Formulation::Explicit => {
             let delta = data.lambda_max_bound(false) / 1e6;
-            let mut v = data.pattern3.values();
-            for (e, &(slot, transposed)) in data.edges.iter().zip(&data.slots3) {
+            let p3 = data.pattern3()?;
+            let mut v = p3.pattern.values();
+            for (e, &(slot, transposed)) in data.edges.iter().zip(&p3.slots) {
                 let (ii, ij, jj) = SyncData::m_blocks(e);
                 v.add(e.i, &ii);
                 v.add(e.j, &jj);
@@ -202,13 +238,13 @@ fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFactor, Graph
             for i in 0..data.n {
                 v.add(i, &(nalgebra::Matrix3::identity() * delta));
             }
-            data.pattern3.factor(&v).map_err(GraphError::LinearAlgebra)
+            p3.pattern.factor(&v).map_err(GraphError::LinearAlgebra)
         }
     }
 }
 
 /// Initial rank-`r` iterate from poses: `Y_i = [R_i; 0]` (and `t_i` padded for the explicit form).
-fn lift(poses: &[Pose2], form: Formulation, r: usize) -> Vec<f64> {
+pub(crate) fn lift(poses: &[Pose2], form: Formulation, r: usize) -> Vec<f64> {
     let w = if form == Formulation::Simplified {
         2
     } else {
@@ -329,28 +365,38 @@ pub fn solve(
     };
     let mut r = settings.r0;
     let mut y = lift(&init_gauge, form, r);
+    // The data's scale, judged at the chordal initialization.
+    let scale = graph.data_scale(rtr::Problem::cost(
+        &mut StiefelProblem::new(&data, form, r, None),
+        &y,
+    ));
+    let eta = settings.min_eig_tol
+        * if settings.scale_tolerances {
+            scale.tolerance_factor
+        } else {
+            1.0
+        };
     let mut histories = Vec::new();
     let (mut iterations, mut inner) = (0, 0);
+    let mut rs = settings.rtr.clone();
+    if settings.scale_tolerances {
+        rs.data_scale = Some(scale);
+    }
     let (outcome, cert, problem_r) = loop {
         let mut problem = StiefelProblem::new(&data, form, r, precon.as_ref());
-        let mut rs = settings.rtr.clone();
         if let Some(limit) = settings.time_limit {
             rs.time_limit = Some((limit - start.elapsed().as_secs_f64()).max(1e-3));
         }
         let t = Instant::now();
         let report = rtr::solve(&mut problem, y.clone(), &rs, &mut rtr::Silent)?;
         time.staircase += t.elapsed().as_secs_f64();
+        let grad_tol = report.grad_tol;
         iterations += report.iterations;
         inner += report.inner_iterations;
         y = report.x;
         histories.push((r, report.history));
         let t = Instant::now();
-        let cert = certify::verify_solution(
-            &problem,
-            &y,
-            settings.min_eig_tol,
-            settings.max_eig_iterations,
-        );
+        let cert = certify::verify_solution(&problem, &y, eta, settings.max_eig_iterations);
         time.certification += t.elapsed().as_secs_f64();
         if cert.certified {
             break (Outcome::GlobalOpt, cert, r);
@@ -366,7 +412,7 @@ pub fn solve(
         }
         // Escape the saddle along the negative-curvature direction at rank r + 1 (SE-Sync Alg. 3).
         let t = Instant::now();
-        let escaped = escape(&data, form, &y, r, &cert, settings, precon.as_ref());
+        let escaped = escape(&data, form, &y, r, &cert, grad_tol, precon.as_ref());
         time.staircase += t.elapsed().as_secs_f64();
         match escaped {
             Some(y_next) => {
@@ -378,37 +424,257 @@ pub fn solve(
     };
     let t = Instant::now();
     let problem = StiefelProblem::new(&data, form, problem_r, None);
-    let sdp_value = {
-        let mut tmp = vec![0.0; y.len()];
-        problem.data_product(&y, &mut tmp)
-    };
+    let mut sdp_value =
+        rtr::Problem::cost(&mut StiefelProblem::new(&data, form, problem_r, None), &y);
     let rotations = round_solution(&problem, &y);
-    let translations = data.recover_translations(&rotations);
-    let rounded_cost = data.pose_cost(&rotations, &translations);
-    let lower_bound = if outcome == Outcome::GlobalOpt {
-        sdp_value
-    } else {
-        sdp_value + 2.0 * data.n as f64 * cert.lambda_min.min(0.0)
-    };
-    let relative_gap = (rounded_cost - lower_bound) / lower_bound.abs().max(f64::MIN_POSITIVE);
-    let poses = to_poses(graph, &rotations, &translations);
+    let simplified = precon.as_ref().filter(|_| form == Formulation::Simplified);
+    let finish = finish_estimate(&data, graph, rotations, settings, &rs, simplified)?;
     time.rounding = t.elapsed().as_secs_f64();
+    // The certificate of the estimate, from the rotation part of Y in the simplified form (for
+    // Cartan-Sync's explicit form too: its multipliers then satisfy tr(Lambda) = F(Y_R) exactly,
+    // and eliminating the translations can only lower the bound's F).
+    let t = Instant::now();
+    let mut y_r = rotation_part(&y, form, problem_r, data.n);
+    let simple = StiefelProblem::new(&data, Formulation::Simplified, problem_r, None);
+    let mut cert = if form == Formulation::Simplified {
+        cert
+    } else {
+        certify::verify_solution(&simple, &y_r, eta, settings.max_eig_iterations)
+    };
+    let bound_at = |y_r: &[f64], estimate: f64| {
+        let trace: f64 = simple.lambda_blocks(y_r).iter().map(|l| l.trace()).sum();
+        let enough = bound_precision(settings, trace, &scale, data.n, 2.0 * data.n as f64);
+        let (lo, _) = certify::certificate_lower_bound(
+            &simple,
+            y_r,
+            estimate,
+            scale.information_scale,
+            enough,
+        );
+        (trace, lo)
+    };
+    let (mut trace_lambda, mut lambda_min_lower) = bound_at(&y_r, cert.lambda_min);
+    let certification = |trace_lambda: f64, lambda_lo: f64, sdp_value: f64| {
+        Certification::new(
+            &finish,
+            trace_lambda,
+            sdp_value,
+            lambda_lo,
+            2.0 * data.n as f64,
+            outcome == Outcome::GlobalOpt,
+            data.n,
+            &scale,
+            settings,
+        )
+    };
+    let mut c = certification(trace_lambda, lambda_min_lower, sdp_value);
+    time.certification += t.elapsed().as_secs_f64();
+    if c.relaxation_exact && !c.certified {
+        // The estimate attains F(Y), but Y is an inexact critical point (the rank-r run stopped on
+        // its relative decrease), so S has a small negative eigenvalue that loosens the bound:
+        // refine Y_R at the same rank (simplified form), stopped on the gradient tolerance or a
+        // relative decrease of 1e-12 (the gradient's rounding floor), then bound again.
+        let t = Instant::now();
+        let built;
+        let simple_precon = match simplified {
+            Some(p) => Some(p),
+            None if settings.precondition => {
+                built = preconditioner(&data, Formulation::Simplified)?;
+                Some(&built)
+            }
+            None => None,
+        };
+        let mut p = StiefelProblem::new(&data, Formulation::Simplified, problem_r, simple_precon);
+        let mut s = rs.clone();
+        s.rel_decrease_tol = Some(1e-12);
+        let report = rtr::solve(&mut p, y_r.clone(), &s, &mut rtr::Silent)?;
+        iterations += report.iterations;
+        inner += report.inner_iterations;
+        y_r = report.x;
+        sdp_value = report.cost;
+        cert = certify::verify_solution(&simple, &y_r, eta, settings.max_eig_iterations);
+        time.staircase += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        (trace_lambda, lambda_min_lower) = bound_at(&y_r, cert.lambda_min);
+        c = certification(trace_lambda, lambda_min_lower, sdp_value);
+        time.certification += t.elapsed().as_secs_f64();
+    }
     time.total = start.elapsed().as_secs_f64();
     Ok(SyncResult {
-        poses,
+        poses: finish.poses,
+        rounded_poses: finish.rounded_poses,
         outcome,
-        certified: outcome == Outcome::GlobalOpt && relative_gap <= settings.exactness_tol,
+        certified: c.certified,
+        relaxation_solved: outcome == Outcome::GlobalOpt,
+        relaxation_exact: c.relaxation_exact,
         lambda_min: cert.lambda_min,
+        lambda_min_lower,
         rank: problem_r,
         sdp_value,
-        rounded_cost,
-        lower_bound,
-        relative_gap,
+        rounded_cost: finish.rounded_cost,
+        polished_cost: finish.polished_cost,
+        cost: finish.cost,
+        lower_bound: c.lower_bound,
+        relative_gap: c.relative_gap,
         iterations,
         inner_iterations: inner,
         histories,
         time,
     })
+}
+
+/// The estimate from rounded rotations: optimal translations, then (with [`SyncSettings::polish`])
+/// the local solve of the isotropic objective from there, kept when it lowers the cost.
+pub(crate) struct Finished {
+    pub(crate) poses: Vec<Pose2>,
+    pub(crate) rounded_poses: Vec<Pose2>,
+    pub(crate) rounded_cost: f64,
+    pub(crate) polished_cost: Option<f64>,
+    pub(crate) cost: f64,
+}
+
+/// `precon`: SE-Sync's preconditioner of the simplified form if already built (else the polish
+/// builds it when preconditioning is on).
+pub(crate) fn finish_estimate(
+    data: &SyncData,
+    graph: &PoseGraph,
+    rotations: Vec<Matrix2<f64>>,
+    settings: &SyncSettings,
+    rs: &rtr::Settings,
+    precon: Option<&SpdFactor>,
+) -> Result<Finished, SyncError> {
+    let translations = data.recover_translations(&rotations);
+    let rounded_cost = data.pose_cost(&rotations, &translations);
+    let rounded_poses = to_poses(graph, &rotations, &translations);
+    let mut out = Finished {
+        poses: rounded_poses.clone(),
+        rounded_poses,
+        rounded_cost,
+        polished_cost: None,
+        cost: rounded_cost,
+    };
+    let built;
+    let precon = match precon {
+        Some(p) => Some(p),
+        None if settings.polish && settings.precondition => {
+            built = preconditioner(data, Formulation::Simplified)?;
+            Some(&built)
+        }
+        None => None,
+    };
+    if settings.polish
+        && let Some((rot, cost)) = polish(data, &rotations, rs, precon)?
+    {
+        out.polished_cost = Some(cost);
+        if cost < rounded_cost {
+            let t = data.recover_translations(&rot);
+            out.poses = to_poses(graph, &rot, &t);
+            out.cost = cost;
+        }
+    }
+    Ok(out)
+}
+
+/// The local solve of the polish: SE-Sync's problem at rank 2 (`St(2, 2)^n` with the translations
+/// eliminated, whose component of `SO(2)^n` holds the rounded rotations) by the shared trust region
+/// with SE-Sync's preconditioner, stopped on the (scaled) gradient tolerance or when an accepted step
+/// changes the cost by less than 1e-12 of it: the gradient of the eliminated form has a rounding
+/// floor (measured: 0.04 on city10000_1, whose information is 1e5) that can lie above the tolerance.
+/// (Measured alternatives, slower on city10000_1: the complex rank-1 form, 0.35 s; the explicit
+/// rank-2 form with `M + delta I`, 0.27 s, 9-25 tCG steps per iteration.) Returns the rotations and
+/// their cost, or `None` if a block left SO(2) (it cannot continuously; the guard is for rounding).
+fn polish(
+    data: &SyncData,
+    rotations: &[Matrix2<f64>],
+    rs: &rtr::Settings,
+    precon: Option<&SpdFactor>,
+) -> Result<Option<(Vec<Matrix2<f64>>, f64)>, SyncError> {
+    let poses: Vec<Pose2> = rotations
+        .iter()
+        .map(|r| Pose2::new(0.0, 0.0, r[(1, 0)].atan2(r[(0, 0)])))
+        .collect();
+    let y0 = lift(&poses, Formulation::Simplified, 2);
+    let mut problem = StiefelProblem::new(data, Formulation::Simplified, 2, precon);
+    let mut s = rs.clone();
+    s.rel_decrease_tol = Some(1e-12);
+    s.time_limit = None;
+    let y = rtr::solve(&mut problem, y0, &s, &mut rtr::Silent)?.x;
+    let mut out = Vec::with_capacity(data.n);
+    for i in 0..data.n {
+        let b = Matrix2::new(y[4 * i], y[4 * i + 2], y[4 * i + 1], y[4 * i + 3]);
+        if b.determinant() <= 0.0 {
+            return Ok(None);
+        }
+        let a = (b[(1, 0)] - b[(0, 1)]).atan2(b[(0, 0)] + b[(1, 1)]);
+        let (sn, cs) = a.sin_cos();
+        out.push(Matrix2::new(cs, -sn, sn, cs));
+    }
+    let t = data.recover_translations(&out);
+    let cost = data.pose_cost(&out, &t);
+    Ok(cost.is_finite().then_some((out, cost)))
+}
+
+/// The eigenvalue precision the bound needs: shifts below 1% of the certificate's tolerance (at cost
+/// `f`) over the trace of `Z` cannot change the decision.
+pub(crate) fn bound_precision(
+    settings: &SyncSettings,
+    f: f64,
+    scale: &rtr::DataScale,
+    n: usize,
+    trace_z: f64,
+) -> f64 {
+    let tol = (settings.exactness_tol * f.abs())
+        .max(settings.certify_abs_tol * scale.information_scale * n as f64);
+    0.01 * tol / trace_z
+}
+
+/// The rotation columns of a rank-`r` iterate, in the simplified layout (two columns per vertex).
+fn rotation_part(y: &[f64], form: Formulation, r: usize, n: usize) -> Vec<f64> {
+    match form {
+        Formulation::Simplified => y.to_vec(),
+        Formulation::Explicit => (0..n)
+            .flat_map(|i| y[(3 * i + 1) * r..(3 * i + 3) * r].iter().copied())
+            .collect(),
+    }
+}
+
+/// The certificate of an estimate: the rigorous lower bound and what it decides.
+pub(crate) struct Certification {
+    pub(crate) lower_bound: f64,
+    pub(crate) relative_gap: f64,
+    pub(crate) certified: bool,
+    pub(crate) relaxation_exact: bool,
+}
+
+impl Certification {
+    /// `lower_bound = tr(Lambda) + trace_z min(0, lambda_lo)` with `trace_z` the trace of every
+    /// feasible `Z` (`2n` for SE-Sync's real relaxation, `n` for the complex one; [`certify`]);
+    /// `certified` when the estimate's cost is within the tolerance of it; `relaxation_exact` when
+    /// it attains the relaxation's value `sdp_value`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        finish: &Finished,
+        trace_lambda: f64,
+        sdp_value: f64,
+        lambda_lo: f64,
+        trace_z: f64,
+        relaxation_solved: bool,
+        n: usize,
+        scale: &rtr::DataScale,
+        settings: &SyncSettings,
+    ) -> Self {
+        let lower_bound = trace_lambda + trace_z * lambda_lo.min(0.0);
+        let abs_tol = settings.certify_abs_tol * scale.information_scale * n as f64;
+        let tol = (settings.exactness_tol * finish.cost.abs()).max(abs_tol);
+        let gap = finish.cost - lower_bound;
+        let within = |v: f64| v.is_finite() && v <= tol;
+        Certification {
+            lower_bound,
+            relative_gap: gap / finish.cost.abs().max(abs_tol).max(f64::MIN_POSITIVE),
+            certified: within(gap),
+            relaxation_exact: relaxation_solved && within(finish.cost - sdp_value),
+        }
+    }
 }
 
 /// Line search along the lifted eigenvector: the first step (halving from 1) that decreases the cost
@@ -419,7 +685,7 @@ fn escape(
     y: &[f64],
     r: usize,
     cert: &certify::Certificate,
-    settings: &SyncSettings,
+    grad_tol: f64,
     precon: Option<&SpdFactor>,
 ) -> Option<Vec<f64>> {
     use rtr::Problem;
@@ -448,7 +714,7 @@ fn escape(
         let cand = p.retract(&y_plus, &step);
         let f = p.linearize(&cand, &mut grad);
         let gnorm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-        if f < f0 && gnorm > settings.rtr.grad_tol {
+        if f < f0 && gnorm > grad_tol {
             return Some(cand);
         }
         alpha *= 0.5;
@@ -457,7 +723,7 @@ fn escape(
 }
 
 /// Poses from rotation blocks and translations, the anchor moved to its input pose.
-fn to_poses(
+pub(crate) fn to_poses(
     graph: &PoseGraph,
     rotations: &[Matrix2<f64>],
     translations: &[Vector2<f64>],

@@ -179,16 +179,19 @@ impl rtr::Problem for StiefelProblem<'_> {
             out.copy_from_slice(r);
             return;
         };
-        // Solve with each row of the r x ncols matrix, then project.
+        // Solve with all rows of the r x ncols matrix in one pass (its transpose, column-major),
+        // then project.
         let (rr, nc) = (self.r, self.ncols());
-        let mut row = vec![0.0; nc];
-        for c in 0..rr {
-            for k in 0..nc {
-                row[k] = r[k * rr + c];
+        let mut rows = vec![0.0; nc * rr];
+        for k in 0..nc {
+            for c in 0..rr {
+                rows[c * nc + k] = r[k * rr + c];
             }
-            f.solve_in_place(&mut row);
-            for k in 0..nc {
-                out[k * rr + c] = row[k];
+        }
+        f.solve_many_in_place(&mut rows, rr);
+        for k in 0..nc {
+            for c in 0..rr {
+                out[k * rr + c] = rows[c * nc + k];
             }
         }
         self.project(&self.y, out);
