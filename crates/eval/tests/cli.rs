@@ -752,3 +752,51 @@ fn enum_names_in_summaries_are_the_cli_names() {
     check(lm::Weights::name);
     check(lm::Method::name);
 }
+
+/// Multiplying every information matrix by s in {1e-12, 1e-6, 1e6, 1e12} gives the same estimate (RPE-L
+/// within 1e-6 of the s = 1 run) and the same certified decision, for every solver of issue 12.
+#[test]
+fn solvers_are_invariant_to_the_scale_of_the_information() {
+    let text = std::fs::read_to_string(data("Grid1000_1")).unwrap();
+    let scaled = |s: f64| -> String {
+        let body: String = text
+            .lines()
+            .map(|l| {
+                let mut t: Vec<String> = l.split_whitespace().map(str::to_string).collect();
+                if t.first().map(String::as_str) == Some("EDGE_SE2") {
+                    for v in t.iter_mut().skip(6) {
+                        *v = format!("{:e}", v.parse::<f64>().unwrap() * s);
+                    }
+                }
+                t.join(" ") + "\n"
+            })
+            .collect();
+        write_tmp(&format!("grid1000_1_scaled_{s:e}.g2o"), &body)
+    };
+    let truth = data("Grid1000_ground_truth");
+    for solver in ["pudq-rtr", "lm-se2", "sesync", "cartan-sync", "cpl-sync"] {
+        let run = |f: &str| {
+            summary(&pgo(&[
+                "solve", "--solver", solver, "--input", f, "--truth", &truth,
+            ]))
+        };
+        let base = run(&scaled(1.0));
+        for s in [1e-12, 1e-6, 1e6, 1e12] {
+            let j = run(&scaled(s));
+            let (a, b) = (
+                base["rpe_l"].as_f64().unwrap(),
+                j["rpe_l"].as_f64().unwrap(),
+            );
+            assert!(
+                (a - b).abs() <= 1e-6,
+                "{solver} at scale {s:e}: RPE-L {b} vs {a}"
+            );
+            assert_eq!(j["certified"], base["certified"], "{solver} at scale {s:e}");
+            let rel = (j["cost"].as_f64().unwrap() / s - base["cost"].as_f64().unwrap()).abs();
+            assert!(
+                rel <= 1e-6 * base["cost"].as_f64().unwrap(),
+                "{solver} at {s:e}: cost"
+            );
+        }
+    }
+}

@@ -144,6 +144,13 @@ impl DataScale {
     pub fn grad_tol(&self, grad_tol: f64) -> f64 {
         (grad_tol * self.tolerance_factor).max(self.grad_floor())
     }
+
+    /// An eigenvalue tolerance (e.g. SE-Sync's certificate `eta`): `eta * tolerance_factor`, floored
+    /// at `1e-10 information_scale` (eigenvalues at the rounding level of the matrix, e.g. the exact
+    /// zero modes of a zero-residual problem's certificate, stay inside it).
+    pub fn eig_tol(&self, eta: f64) -> f64 {
+        (eta * self.tolerance_factor).max(1e-10 * self.information_scale)
+    }
 }
 
 /// The factor of the absolute tolerances for an estimate of cost `cost` over `m` measurements: 1

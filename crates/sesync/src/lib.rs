@@ -370,12 +370,11 @@ pub fn solve(
         &mut StiefelProblem::new(&data, form, r, None),
         &y,
     ));
-    let eta = settings.min_eig_tol
-        * if settings.scale_tolerances {
-            scale.tolerance_factor
-        } else {
-            1.0
-        };
+    let eta = if settings.scale_tolerances {
+        scale.eig_tol(settings.min_eig_tol)
+    } else {
+        settings.min_eig_tol
+    };
     let mut histories = Vec::new();
     let (mut iterations, mut inner) = (0, 0);
     let mut rs = settings.rtr.clone();

@@ -225,3 +225,232 @@ fn invalid_ranks_are_rejected() {
     };
     assert!(solve(&g, Formulation::Simplified, &s).is_err());
 }
+
+/// The smallest isotropic cost found by local solves (the polish) from `starts` random rotations.
+fn multistart_minimum(g: &PoseGraph, starts: usize, seed: u64) -> f64 {
+    let data = SyncData::new(g).unwrap();
+    let rs = SyncSettings::default().rtr;
+    let precon = preconditioner(&data, Formulation::Simplified).unwrap();
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..starts)
+        .filter_map(|_| {
+            let rot: Vec<Matrix2<f64>> = (0..g.num_vertices())
+                .map(|_| {
+                    let (s, c) = rng.random_range(-3.2..3.2f64).sin_cos();
+                    Matrix2::new(c, -s, s, c)
+                })
+                .collect();
+            polish(&data, &rot, &rs, Some(&precon))
+                .unwrap()
+                .map(|(_, c)| c)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Weak duality, tested: no solver's lower bound exceeds a cost that some estimate reaches (random
+/// multi-start local minima and every solver's own estimate), on small graphs from low noise (tight)
+/// to 3 rad (far from tight).
+#[test]
+fn lower_bounds_never_exceed_a_reached_cost() {
+    for (k, noise) in [0.05, 0.3, 1.0, 3.0].into_iter().enumerate() {
+        for seed in 0..3 {
+            let mut g = random_graph(8, 14, noise, 300 + 10 * k as u64 + seed);
+            for e in g.edges.iter_mut() {
+                e.measurement.theta = pudq::wrap_angle(e.measurement.theta);
+            }
+            let s = SyncSettings::default();
+            let results = [
+                solve(&g, Formulation::Simplified, &s).unwrap(),
+                solve(&g, Formulation::Explicit, &s).unwrap(),
+                complex::solve(&g, &s).unwrap(),
+            ];
+            let best = results
+                .iter()
+                .map(|r| r.cost)
+                .fold(multistart_minimum(&g, 30, seed), f64::min);
+            for (name, r) in ["sesync", "cartan-sync", "cpl-sync"].iter().zip(&results) {
+                println!(
+                    "noise {noise} seed {seed} {name}: bound {:.9}, cost {:.9}, best {best:.9}, certified {}",
+                    r.lower_bound, r.cost, r.certified
+                );
+                assert!(
+                    r.lower_bound <= best + 1e-9 * best.abs(),
+                    "{name}: bound {} above a reached cost {best}",
+                    r.lower_bound
+                );
+                if r.certified {
+                    assert!(
+                        r.cost <= best + 1e-6 * best.abs() + 1e-9,
+                        "{name}: certified {} > {best}",
+                        r.cost
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Zero-residual problems (a single edge, headings of +-pi, identical parallel edges) certify with
+/// every certifiable solver: the gap is at the rounding level, inside the absolute tolerance.
+#[test]
+fn zero_residual_problems_certify() {
+    use posegraph::parse_g2o;
+    let cases = [
+        "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n",
+        "EDGE_SE2 0 1 1 0 3.141592653589793 1 0 0 1 0 1\n",
+        "EDGE_SE2 0 1 1 0 -3.141592653589793 1 0 0 1 0 1\n",
+        "EDGE_SE2 0 1 1 2 0.5 1 0 0 1 0 1\nEDGE_SE2 0 1 1 2 0.5 1 0 0 1 0 1\nEDGE_SE2 0 1 1 2 0.5 1 0 0 1 0 1\n",
+        "EDGE_SE2 0 1 1 0 1.5707963267948966 50 0 0 50 0 200\nEDGE_SE2 1 2 1 0 1.5707963267948966 50 0 0 50 0 200\nEDGE_SE2 2 0 1 1 3.141592653589793 50 0 0 50 0 200\n",
+    ];
+    for text in cases {
+        let g = parse_g2o(text.as_bytes(), "t", &Default::default()).unwrap();
+        let s = SyncSettings::default();
+        for (name, r) in [
+            ("sesync", solve(&g, Formulation::Simplified, &s).unwrap()),
+            ("cartan-sync", solve(&g, Formulation::Explicit, &s).unwrap()),
+            ("cpl-sync", complex::solve(&g, &s).unwrap()),
+        ] {
+            assert!(r.cost.abs() < 1e-12, "{name} {text:?}: cost {}", r.cost);
+            assert!(
+                r.certified && r.relaxation_exact && r.outcome == Outcome::GlobalOpt,
+                "{name} {text:?}: certified {} exact {} {:?}, bound {}",
+                r.certified,
+                r.relaxation_exact,
+                r.outcome,
+                r.lower_bound
+            );
+        }
+    }
+}
+
+/// The complex relaxation is at least as tight as the real one (module doc of [`complex`]), and on
+/// this constructed graph (heavy rotation noise) strictly: the real SDP (clarabel) has rank above 2,
+/// while the complex staircase certifies the estimate, whose cost lies above the real SDP value.
+#[test]
+fn the_complex_relaxation_is_tight_where_the_real_one_is_not() {
+    let mut g = random_graph(8, 20, 3.0, 100);
+    for e in g.edges.iter_mut() {
+        e.measurement.theta = pudq::wrap_angle(e.measurement.theta);
+    }
+    let exact = sdp::solve_sdp(&g).unwrap();
+    assert!(
+        exact.z_eigenvalues[2] > 1e-2 * exact.z_eigenvalues[1],
+        "the real relaxation should not be tight: {:?}",
+        &exact.z_eigenvalues[..3]
+    );
+    let real = solve(&g, Formulation::Simplified, &SyncSettings::default()).unwrap();
+    assert!(!real.certified);
+    let c = complex::solve(&g, &SyncSettings::default()).unwrap();
+    assert!(c.certified, "gap {}", c.relative_gap);
+    assert!(
+        c.sdp_value >= exact.value,
+        "{} < {}",
+        c.sdp_value,
+        exact.value
+    );
+    assert!(c.cost > exact.value * (1.0 + 1e-3));
+    // Both end at the same estimate after polish (the complex one certified).
+    assert!(real.cost >= c.cost - 1e-9 * c.cost);
+    assert!(multistart_minimum(&g, 30, 1) >= c.lower_bound - 1e-9 * c.cost);
+}
+
+/// The complex objective equals SE-Sync's: at rank 1 on rotations, and at rank r through the
+/// embedding `Y_i = [u_i, J u_i]` of the module doc.
+#[test]
+fn complex_objective_equals_the_real_one_through_the_embedding() {
+    let g = random_graph(9, 7, 0.4, 21);
+    let data = SyncData::new(&g).unwrap();
+    let mut rng = StdRng::seed_from_u64(5);
+    let n = data.n;
+    // Rank 1: rotations.
+    let angles: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+    let rot: Vec<Matrix2<f64>> = angles
+        .iter()
+        .map(|a| {
+            let (s, c) = a.sin_cos();
+            Matrix2::new(c, -s, s, c)
+        })
+        .collect();
+    let real = data.pose_cost(&rot, &data.recover_translations(&rot));
+    let z: Vec<f64> = angles.iter().flat_map(|a| [a.cos(), a.sin()]).collect();
+    let cp = complex::problem::ComplexProblem::new(&data, 1, None);
+    assert!((cp.objective(&z) - real).abs() < 1e-10 * real);
+    // Rank 3 complex = real rank 6 with Y_i = [u_i, J u_i].
+    let r = 3;
+    let y: Vec<f64> = (0..2 * r * n)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let cp = complex::problem::ComplexProblem::new(&data, r, None);
+    let y = rtr::Problem::retract(&cp, &y, &vec![0.0; y.len()]);
+    let mut yr = vec![0.0; 2 * r * 2 * n];
+    for i in 0..n {
+        for c in 0..r {
+            let (re, im) = (y[2 * (i * r + c)], y[2 * (i * r + c) + 1]);
+            // Real rows (2c, 2c + 1) of column 2i are (re, im); of column 2i + 1, J (re, im).
+            yr[(2 * i) * 2 * r + 2 * c] = re;
+            yr[(2 * i) * 2 * r + 2 * c + 1] = im;
+            yr[(2 * i + 1) * 2 * r + 2 * c] = -im;
+            yr[(2 * i + 1) * 2 * r + 2 * c + 1] = re;
+        }
+    }
+    let sp = StiefelProblem::new(&data, Formulation::Simplified, 2 * r, None);
+    let mut tmp = vec![0.0; yr.len()];
+    let f_real = sp.data_product(&yr, &mut tmp);
+    let f_c = cp.objective(&y);
+    assert!(
+        (f_real - f_c).abs() < 1e-9 * f_real.abs(),
+        "{f_real} vs {f_c}"
+    );
+}
+
+#[test]
+fn complex_gradient_and_hessian_match_finite_differences() {
+    let g = random_graph(10, 8, 0.2, 3);
+    let data = SyncData::new(&g).unwrap();
+    let r = 3;
+    let precon = complex::problem::preconditioner(&data).unwrap();
+    let mut p = complex::problem::ComplexProblem::new(&data, r, Some(&precon));
+    let mut rng = StdRng::seed_from_u64(4);
+    let raw: Vec<f64> = (0..p.tangent_len())
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let y = p.retract(&raw, &vec![0.0; raw.len()]);
+    let mut gr = vec![0.0; y.len()];
+    let f0 = p.linearize(&y, &mut gr);
+    let mut v: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+    p.project(&y, &mut v);
+    let at = |p: &mut complex::problem::ComplexProblem, s: f64| {
+        let step: Vec<f64> = v.iter().map(|c| c * s).collect();
+        let z = p.retract(&y, &step);
+        p.cost(&z)
+    };
+    let h = 1e-6;
+    let fd = (at(&mut p, h) - at(&mut p, -h)) / (2.0 * h);
+    let an: f64 = gr.iter().zip(&v).map(|(a, b)| a * b).sum();
+    assert!(
+        (fd - an).abs() < 1e-5 * f0.abs().max(1.0),
+        "grad {fd} vs {an}"
+    );
+    // Normalization is a second-order retraction on spheres: the second difference is <v, Hess v>.
+    let fd2 = (at(&mut p, 1e-4) - 2.0 * f0 + at(&mut p, -1e-4)) / 1e-8;
+    let mut hv = vec![0.0; v.len()];
+    p.hess_vec(&v, &mut hv);
+    let an2: f64 = hv.iter().zip(&v).map(|(a, b)| a * b).sum();
+    assert!(
+        (fd2 - an2).abs() < 1e-3 * an2.abs().max(1.0),
+        "hess {fd2} vs {an2}"
+    );
+    // Tangent and symmetric; the preconditioner is symmetric positive definite on the tangent space.
+    let mut u: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+    p.project(&y, &mut u);
+    let mut hu = vec![0.0; u.len()];
+    p.hess_vec(&u, &mut hu);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    assert!((dot(&hu, &v) - dot(&hv, &u)).abs() < 1e-9 * dot(&hu, &v).abs().max(1.0));
+    let mut pu = vec![0.0; u.len()];
+    p.precondition(&u, &mut pu);
+    assert!(dot(&pu, &u) > 0.0);
+    let mut pv = vec![0.0; v.len()];
+    p.precondition(&v, &mut pv);
+    assert!((dot(&pu, &v) - dot(&pv, &u)).abs() < 1e-9 * dot(&pu, &v).abs().max(1e-12));
+}

@@ -145,12 +145,11 @@ pub fn solve(graph: &PoseGraph, settings: &SyncSettings) -> Result<SyncResult, S
     let mut y = lift(&angles, r);
     // The data's scale, judged at the chordal initialization.
     let scale = graph.data_scale(ComplexProblem::new(&data, r, None).objective(&y));
-    let eta = settings.min_eig_tol
-        * if settings.scale_tolerances {
-            scale.tolerance_factor
-        } else {
-            1.0
-        };
+    let eta = if settings.scale_tolerances {
+        scale.eig_tol(settings.min_eig_tol)
+    } else {
+        settings.min_eig_tol
+    };
     let mut rs = settings.rtr.clone();
     if settings.scale_tolerances {
         rs.data_scale = Some(scale);
