@@ -16,7 +16,7 @@ pub(crate) struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_values_t = ["Grid1000_1".to_string(), "M3500_1".to_string(), "city10000_1".to_string()])]
     files: Vec<String>,
     /// Comma-separated solvers.
-    #[arg(long, value_delimiter = ',', default_values_t = ["pudq-rtr".to_string(), "lm-se2".to_string(), "sesync".to_string(), "cartan-sync".to_string()])]
+    #[arg(long, value_delimiter = ',', default_values_t = ["pudq-rtr".to_string(), "lm-se2".to_string(), "sesync".to_string(), "cartan-sync".to_string(), "cpl-sync".to_string()])]
     solvers: Vec<String>,
     /// Runs per cell (the median is reported).
     #[arg(long, default_value_t = 5)]

@@ -43,7 +43,7 @@ pub fn paper_cell(dataset: &str, trial: usize, solver: &str) -> Option<(f64, f64
     let (_, t) = PAPER.iter().find(|(d, _)| *d == dataset)?;
     let c = t.get(trial.checked_sub(1)?)?;
     match solver {
-        "sesync" | "cartan-sync" => Some((c[0], c[1])),
+        "sesync" | "cartan-sync" | "cpl-sync" => Some((c[0], c[1])),
         "pudq-rtr" => Some((c[2], c[3])),
         _ => None,
     }
@@ -154,6 +154,53 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
             );
         }
         let _ = writeln!(md, "{line}");
+    }
+
+    // The certifiable solvers: the polish, and the certificates.
+    let certifiable: Vec<&String> = solvers
+        .iter()
+        .filter(|s| matches!(s.as_str(), "sesync" | "cartan-sync" | "cpl-sync"))
+        .collect();
+    if !certifiable.is_empty() {
+        let _ = writeln!(
+            md,
+            "\n## Certifiable solvers: before and after the polish, and the certificate\n\n\
+             RPE-L of the rounded estimate (SE-Sync C++'s output) and of the returned, polished one \
+             (a local solve of the isotropic objective from the rounded estimate, kept when it \
+             lowers it); `certified`: the estimate's cost is within 1e-6 of a rigorous lower bound.\n"
+        );
+        let mut h = String::from("| Dataset | sigma_w |");
+        let mut r2 = String::from("|---|---|");
+        for s in &certifiable {
+            let _ = write!(h, " {s} rounded | {s} polished | {s} certified |");
+            r2.push_str("---|---|---|");
+        }
+        let _ = writeln!(md, "{h}\n{r2}");
+        for (d, k, sw) in &trials {
+            let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+            for s in &certifiable {
+                let r = find(d, *k, s);
+                let _ = write!(
+                    line,
+                    " {} | {} | {} |",
+                    sci(r.and_then(|r| r.rpe_l_unpolished.or(r.rpe_l))),
+                    sci(r.and_then(|r| r.rpe_l)),
+                    r.and_then(|r| r.certified)
+                        .map_or("—".to_string(), |c| c.to_string())
+                );
+            }
+            let _ = writeln!(md, "{line}");
+        }
+        let mut counts = String::from("\nCertified:");
+        for s in &certifiable {
+            let rs: Vec<&Row> = trials
+                .iter()
+                .filter_map(|(d, k, _)| find(d, *k, s))
+                .collect();
+            let c = rs.iter().filter(|r| r.certified == Some(true)).count();
+            let _ = write!(counts, " {s} {c} of {};", rs.len());
+        }
+        let _ = writeln!(md, "{}", counts.trim_end_matches(';'));
     }
 
     let _ = writeln!(md, "\n## Runs\n");

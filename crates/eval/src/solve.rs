@@ -327,6 +327,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         weights: a.information,
         grad_tol: a.grad_tol,
         max_iterations: a.max_iterations.min(100_000),
+        scale_reference: scale_reference(a.init),
         ..Default::default()
     };
     let mut printer = print_iteration;
@@ -363,6 +364,14 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
     });
     Ok((r.poses, summary))
+}
+
+/// The chordal start judges the data's scale itself; any other start has it computed.
+fn scale_reference(init: InitMethod) -> posegraph::ScaleReference {
+    match init {
+        InitMethod::Chordal => posegraph::ScaleReference::Start,
+        _ => posegraph::ScaleReference::Chordal,
+    }
 }
 
 /// An estimate and the solver's JSON summary.
@@ -428,6 +437,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         },
         information,
         preconditioner: a.preconditioner,
+        scale_reference: scale_reference(a.init),
         ..Default::default()
     };
     let mut printer = print_iteration;

@@ -23,10 +23,11 @@ pub const DATASETS: [&str; 3] = ["Grid1000", "M3500", "city10000"];
 pub const PUBLISHED_SIGMA_W: [f64; 5] = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2];
 /// The solvers of the sweep, in column order. `name:init` runs `name` from another initialization
 /// (chordal otherwise): the odometry runs show where each local solver stalls in a worse minimum.
-pub const SOLVERS: [&str; 6] = [
+pub const SOLVERS: [&str; 7] = [
     "pudq-rtr",
     "sesync",
     "cartan-sync",
+    "cpl-sync",
     "lm-se2",
     "pudq-rtr:odometry",
     "lm-se2:odometry",
@@ -78,6 +79,10 @@ pub struct Row {
     pub settings: String,
     /// Code version (git commit, else crate version).
     pub code_version: String,
+    /// RPE-L of the rounded estimate before the polish (sesync, cartan-sync, cpl-sync; SE-Sync C++'s
+    /// output). Absent from rows of earlier versions.
+    #[serde(default)]
+    pub rpe_l_unpolished: Option<f64>,
 }
 
 impl Row {
@@ -161,7 +166,10 @@ pub fn settings_of(solver: &str) -> String {
     match solver {
         "pudq-rtr" => "init=chordal;information=se2;preconditioner=cholesky;grad_tol=0.01".into(),
         "sesync" | "cartan-sync" => {
-            "init=chordal;r0=5;rmax=10;grad_tol=0.01;rel_decrease=1e-6;eta=1e-3".into()
+            "init=chordal;r0=5;rmax=10;grad_tol=0.01;rel_decrease=1e-6;eta=1e-3;polish".into()
+        }
+        "cpl-sync" => {
+            "init=chordal;r0=2;rmax=10;grad_tol=0.01;rel_decrease=1e-6;eta=1e-3;polish".into()
         }
         "lm-se2" => "init=chordal;information=se2".into(),
         other => format!("solver={other}"),
@@ -336,6 +344,7 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         status: String::new(),
         settings: settings_of(solver),
         code_version: version.to_string(),
+        rpe_l_unpolished: None,
     };
     let exe = match std::env::current_exe() {
         Ok(e) => e,
@@ -397,6 +406,7 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
     match (output.status.success(), summary) {
         (true, Some(j)) => {
             row.rpe_l = finite(&j["rpe_l"]);
+            row.rpe_l_unpolished = finite(&j["rpe_l_unpolished"]);
             row.rpe_e = finite(&j["rpe_e"]);
             row.ate = finite(&j["ate"]);
             row.iterations = j["iterations"].as_u64();

@@ -574,6 +574,9 @@ pub(crate) fn finish_estimate(
     Ok(out)
 }
 
+/// Polished rotations and their cost.
+type Polished = (Vec<Matrix2<f64>>, f64);
+
 /// The local solve of the polish: SE-Sync's problem at rank 2 (`St(2, 2)^n` with the translations
 /// eliminated, whose component of `SO(2)^n` holds the rounded rotations) by the shared trust region
 /// with SE-Sync's preconditioner, stopped on the (scaled) gradient tolerance or when an accepted step
@@ -587,7 +590,7 @@ fn polish(
     rotations: &[Matrix2<f64>],
     rs: &rtr::Settings,
     precon: Option<&SpdFactor>,
-) -> Result<Option<(Vec<Matrix2<f64>>, f64)>, SyncError> {
+) -> Result<Option<Polished>, SyncError> {
     let poses: Vec<Pose2> = rotations
         .iter()
         .map(|r| Pose2::new(0.0, 0.0, r[(1, 0)].atan2(r[(0, 0)])))
