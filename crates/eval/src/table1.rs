@@ -557,10 +557,11 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         .iter()
         .flat_map(|t| s.solvers.iter().map(move |sv| (t, sv)))
         .collect();
-    // Rows of these jobs are recomputed when forced, when another code version produced them (a
-    // result belongs to the code that computed it), or when they do not stand (failed, timed out
-    // under a shorter timeout); the other finished rows of this version are kept.
-    let jobs_keys: HashSet<_> = jobs
+    // Rows of these jobs are recomputed when forced, when another code version or other settings
+    // produced them (a result belongs to the code and configuration that computed it), or when they
+    // do not stand (failed, timed out under a shorter timeout); the other finished rows of this
+    // version are kept.
+    let jobs_cells: HashSet<_> = jobs
         .iter()
         .map(|(t, sv)| {
             (
@@ -568,14 +569,17 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
                 t.dataset.clone(),
                 t.trial,
                 (*sv).clone(),
-                settings_of(sv),
             )
         })
         .collect();
     let before = rows.len();
     rows.retain(|r| {
-        !(jobs_keys.contains(&r.key())
-            && (s.force || r.code_version != version || !row_stands(r, s.keep_failed, s.timeout)))
+        let cell = (r.data.clone(), r.dataset.clone(), r.trial, r.solver.clone());
+        !(jobs_cells.contains(&cell)
+            && (s.force
+                || r.code_version != version
+                || r.settings != settings_of(&r.solver)
+                || !row_stands(r, s.keep_failed, s.timeout)))
     });
     if rows.len() != before {
         write_rows(&csv_path, &rows)?;
