@@ -33,7 +33,9 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{ChiSquared, Distribution, StandardNormal};
 
 /// Version of the generator, recorded in manifests (bump when outputs change for a given seed).
-pub const GENERATOR_VERSION: &str = "1";
+/// Version 2: trials after the first of a noise level are seeded from (dataset, level, replicate)
+/// alone (version 1 numbered them through; the first trial of each level is unchanged).
+pub const GENERATOR_VERSION: &str = "2";
 
 /// The random generator used everywhere (a named algorithm, so outputs are stable across releases).
 pub type Rng = Xoshiro256PlusPlus;
@@ -251,10 +253,13 @@ pub struct GenerateSpec {
     pub source: GraphSource,
     /// Dataset name used in file names (`<name>_ground_truth.g2o`, `<name>_<k>.g2o`).
     pub name: String,
-    /// Noise levels; trials are numbered sigma-major from 1.
+    /// Noise levels; trials are numbered sigma-major from 1: trial `(level - 1) trials + replicate`.
     pub sigma_w: Vec<f64>,
     /// Trials per noise level.
     pub trials: usize,
+    /// Write only this trial (and the ground truth): any single trial can be regenerated alone, its
+    /// seed depending on (dataset, level, replicate) only ([`trial_seed`]). Default: all.
+    pub only_trial: Option<usize>,
     /// Seed of everything.
     pub seed: u64,
     /// Wishart convention.
@@ -279,9 +284,28 @@ pub enum GenError {
     Invalid(String),
 }
 
-fn trial_seed(seed: u64, k: usize) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(k as u64 + 1)
+/// The seed of trial `replicate` (1-based) of noise level `level` (1-based) of dataset `name`. The
+/// first replicate of each level keeps the seed of generator version 1 (`seed * phi + level + 1`), so
+/// one trial per level reproduces the earlier files byte for byte; later replicates mix the dataset
+/// name, the level and the replicate (splitmix64), so a trial's noise does not depend on how many
+/// trials per level a sweep asks for.
+pub fn trial_seed(seed: u64, name: &str, level: usize, replicate: usize) -> u64 {
+    let legacy = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(level as u64 + 1);
+    if replicate <= 1 {
+        return legacy;
+    }
+    let mix = |mut z: u64| {
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    // FNV-1a of the name: stable across platforms and releases.
+    let h = name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01B3)
+    });
+    mix(mix(mix(legacy ^ h).wrapping_add(level as u64)).wrapping_add(replicate as u64))
 }
 
 /// Generates the ground truth and the noisy trials; merges their entries into `manifest.json`.
@@ -298,6 +322,14 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
     }
     if spec.trials == 0 {
         return Err(GenError::Invalid("--trials must be at least 1".into()));
+    }
+    let total = spec.trials * spec.sigma_w.len();
+    if let Some(t) = spec.only_trial.filter(|t| *t == 0 || *t > total) {
+        return Err(GenError::Invalid(format!(
+            "--only-trial {t}: the trials are numbered 1 to {total} ({} levels x {} per level)",
+            spec.sigma_w.len(),
+            spec.trials
+        )));
     }
     std::fs::create_dir_all(&spec.out)
         .map_err(|e| GenError::Io(format!("{}: {e}", spec.out.display())))?;
@@ -331,10 +363,13 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
         .and_then(|s| serde_json::from_str(&s).ok())
         .unwrap_or_else(|| serde_json::json!({"generator_version": GENERATOR_VERSION, "datasets": {}, "trials": {}}));
     let mut k = 0;
-    for &sw in &spec.sigma_w {
-        for _ in 0..spec.trials {
+    for (level, &sw) in spec.sigma_w.iter().enumerate() {
+        for replicate in 1..=spec.trials {
             k += 1;
-            let seed = trial_seed(spec.seed, k);
+            if spec.only_trial.is_some_and(|t| t != k) {
+                continue;
+            }
+            let seed = trial_seed(spec.seed, &spec.name, level + 1, replicate);
             let opts = NoiseOptions {
                 sigma_w: sw,
                 scale: spec.scale,
@@ -344,8 +379,9 @@ pub fn generate(spec: &GenerateSpec) -> Result<Vec<std::path::PathBuf>, GenError
             let path = spec.out.join(format!("{}_{k}.g2o", spec.name));
             posegraph::write_g2o(&g, &path)?;
             written.push(path);
-            manifest["trials"][format!("{}_{k}", spec.name)] =
-                serde_json::json!({"sigma_w": sw, "seed": seed});
+            manifest["trials"][format!("{}_{k}", spec.name)] = serde_json::json!({
+                "sigma_w": sw, "seed": seed, "level": level + 1, "replicate": replicate
+            });
         }
     }
     let source = match &spec.source {

@@ -123,6 +123,7 @@ fn same_seed_same_bytes_different_seed_different_bytes() {
             name: "Grid1000".into(),
             sigma_w: vec![1e-5, 1e-2],
             trials: 1,
+            only_trial: None,
             seed,
             scale: WishartScale::PerDof,
             model: NoiseModel::Euclidean,
@@ -166,4 +167,47 @@ fn the_lie_noise_model_does_not_reproduce_the_published_files_at_high_noise() {
     );
     assert!((gs.chi2_lie - 3.0).abs() < 0.15);
     assert!(ps.chi2_lie / gs.chi2_lie > 1.08);
+}
+
+/// Several trials per level: the first replicate of each level is the one-trial-per-level file, and
+/// any trial regenerated alone (`only_trial`) is byte-identical to the full run's.
+#[test]
+fn replicates_are_seeded_by_level_and_replicate_and_regenerate_alone() {
+    let base = std::env::temp_dir().join(format!("datagen-rep-{}", std::process::id()));
+    let run = |dir: &str, trials: usize, only: Option<usize>| {
+        let out = base.join(dir);
+        let _ = std::fs::remove_dir_all(&out);
+        let spec = GenerateSpec {
+            source: GraphSource::Preset(truth::GridWorld::grid1000()),
+            name: "Grid1000".into(),
+            sigma_w: vec![1e-5, 1e-2],
+            trials,
+            only_trial: only,
+            seed: 3,
+            scale: WishartScale::PerDof,
+            model: NoiseModel::Euclidean,
+            out: out.clone(),
+        };
+        generate(&spec).unwrap();
+        out
+    };
+    let read = |d: &std::path::Path, k: usize| std::fs::read(d.join(format!("Grid1000_{k}.g2o"))).unwrap();
+    let one = run("one", 1, None);
+    let three = run("three", 3, None);
+    // Level 1 replicate 1 is trial 1 in both; level 2 replicate 1 is trial 2 of one, trial 4 of three.
+    assert_eq!(read(&one, 1), read(&three, 1));
+    assert_eq!(read(&one, 2), read(&three, 4));
+    assert_ne!(read(&three, 1), read(&three, 2));
+    let alone = run("alone", 3, Some(5));
+    assert_eq!(read(&alone, 5), read(&three, 5));
+    assert!(!alone.join("Grid1000_4.g2o").exists());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(three.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["trials"]["Grid1000_5"]["level"].as_u64(), Some(2));
+    assert_eq!(m["trials"]["Grid1000_5"]["replicate"].as_u64(), Some(2));
+    assert_eq!(
+        m["trials"]["Grid1000_5"]["seed"].as_u64(),
+        Some(trial_seed(3, "Grid1000", 2, 2))
+    );
+    let _ = std::fs::remove_dir_all(&base);
 }

@@ -18,9 +18,13 @@ pub(crate) struct GenerateArgs {
     /// Comma-separated noise levels sigma_w.
     #[arg(long, value_delimiter = ',', default_values_t = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2])]
     sigma_w: Vec<f64>,
-    /// Trials per noise level.
+    /// Trials per noise level (numbered level-major: trial (level - 1) T + replicate).
     #[arg(long, default_value_t = 1)]
     trials: usize,
+    /// Write only this trial number (and the ground truth); its seed depends on the dataset, the
+    /// level and the replicate only, so it is the same file a full run writes.
+    #[arg(long)]
+    only_trial: Option<usize>,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -87,6 +91,7 @@ pub(crate) fn run(a: GenerateArgs) -> CmdResult {
         name: a.name.clone().unwrap_or(default_name),
         sigma_w: a.sigma_w.clone(),
         trials: a.trials,
+        only_trial: a.only_trial,
         seed: a.seed,
         scale: a.wishart,
         model: a.noise,

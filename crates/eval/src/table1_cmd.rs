@@ -182,6 +182,7 @@ fn default_spec(name: &str, gw: datagen::truth::GridWorld, out: &Path) -> datage
         name: name.to_string(),
         sigma_w: table1::PUBLISHED_SIGMA_W.to_vec(),
         trials: 1,
+        only_trial: None,
         seed: 1,
         scale: datagen::WishartScale::PerDof,
         model: datagen::NoiseModel::Euclidean,
