@@ -191,7 +191,8 @@ fn replicates_are_seeded_by_level_and_replicate_and_regenerate_alone() {
         generate(&spec).unwrap();
         out
     };
-    let read = |d: &std::path::Path, k: usize| std::fs::read(d.join(format!("Grid1000_{k}.g2o"))).unwrap();
+    let read =
+        |d: &std::path::Path, k: usize| std::fs::read(d.join(format!("Grid1000_{k}.g2o"))).unwrap();
     let one = run("one", 1, None);
     let three = run("three", 3, None);
     // Level 1 replicate 1 is trial 1 in both; level 2 replicate 1 is trial 2 of one, trial 4 of three.

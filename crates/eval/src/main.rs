@@ -12,6 +12,7 @@ mod init;
 mod plots;
 mod report;
 mod solve;
+mod stats;
 mod table1;
 mod table1_cmd;
 

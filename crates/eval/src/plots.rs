@@ -1,6 +1,7 @@
 //! Figures (SVG and PNG) drawn only from files the sweep wrote: `table1.csv`, traces, estimates.
 
-use crate::table1::{DATASETS, Row};
+use crate::stats::CellStats;
+use crate::table1::DATASETS;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use posegraph::PoseGraph;
@@ -105,6 +106,8 @@ pub(crate) struct Series {
     pub(crate) name: String,
     pub(crate) points: Vec<(f64, f64)>,
     pub(crate) color: RGBColor,
+    /// Per point, an interval `(low, high)` drawn as an error bar (empty: none).
+    pub(crate) errors: Vec<(f64, f64)>,
 }
 
 fn line_chart<DB: DrawingBackend>(
@@ -119,7 +122,16 @@ fn line_chart<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let pts = series.iter().flat_map(|s| s.points.iter().copied());
+    let bars = series.iter().flat_map(|s| {
+        s.points
+            .iter()
+            .zip(&s.errors)
+            .flat_map(|(p, e)| [(p.0, e.0), (p.0, e.1)])
+    });
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .chain(bars);
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for (x, y) in pts {
         x0 = x0.min(x);
@@ -216,6 +228,9 @@ where
                         PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
                     });
                 chart.draw_series(s.points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
+                chart.draw_series(s.points.iter().zip(&s.errors).map(|(p, e)| {
+                    PathElement::new(vec![(p.0, e.0), (p.0, e.1)], c.stroke_width(2))
+                }))?;
             }
             chart
                 .configure_series_labels()
@@ -236,37 +251,49 @@ where
 }
 
 /// Figure 4 analogue: percent reduction of RPE-L by PUDQ-RTR relative to SE-Sync vs sigma_w.
-pub fn fig4(rows: &[Row], data_label: &str, out: &Path) -> Res<Vec<PathBuf>> {
+pub fn fig4(stats: &[CellStats], data_label: &str, out: &Path) -> Res<Vec<PathBuf>> {
     let mut series = Vec::new();
+    let mut with_bars = false;
     for (k, d) in DATASETS.iter().enumerate() {
-        let mut pts: Vec<(f64, f64)> = rows
+        // Reduction = minus PUDQ-RTR's percent change against SE-Sync; its CI is the negated one.
+        let cells: Vec<&CellStats> = stats
             .iter()
-            .filter(|r| r.data == data_label && r.dataset == *d && r.solver == "pudq-rtr")
-            .filter_map(|p| {
-                let s = rows.iter().rev().find(|s| {
-                    s.data == data_label
-                        && s.dataset == p.dataset
-                        && s.trial == p.trial
-                        && s.solver == "sesync"
-                })?;
-                let (a, b) = (p.rpe_l?, s.rpe_l?);
-                Some((p.sigma_w, 100.0 * (b - a) / b))
-            })
+            .filter(|c| c.data == data_label && c.dataset == *d && c.solver == "sesync")
+            .filter(|c| c.pudq_change_pct_mean.is_some())
             .collect();
-        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-        pts.dedup_by(|a, b| a.0 == b.0);
-        if !pts.is_empty() {
+        let points: Vec<(f64, f64)> = cells
+            .iter()
+            .filter_map(|c| Some((c.sigma_w, -c.pudq_change_pct_mean?)))
+            .collect();
+        let errors: Vec<(f64, f64)> = cells
+            .iter()
+            .filter(|c| c.paired > 1)
+            .filter_map(|c| Some((-c.pudq_change_pct_ci_hi?, -c.pudq_change_pct_ci_lo?)))
+            .collect();
+        let errors = if errors.len() == points.len() {
+            errors
+        } else {
+            Vec::new()
+        };
+        with_bars |= !errors.is_empty();
+        if !points.is_empty() {
             series.push(Series {
                 name: d.to_string(),
-                points: pts,
+                points,
                 color: COLORS[k],
+                errors,
             });
         }
     }
+    let title = if with_bars {
+        "RPE-L reduction of PUDQ-RTR relative to SE-Sync (mean, 95% CI)"
+    } else {
+        "RPE-L reduction of PUDQ-RTR relative to SE-Sync"
+    };
     both!(&out.join("fig4_rpe_reduction"), (800, 520), |area| {
         line_chart(
             &area,
-            "RPE-L reduction of PUDQ-RTR relative to SE-Sync",
+            title,
             "sigma_w",
             "reduction in RPE-L (%)",
             &series,
@@ -312,6 +339,7 @@ pub fn convergence(
             name: s.clone(),
             points: tr.iter().map(|t| (t.0, (t.1 / last).max(1e-12))).collect(),
             color: c,
+            errors: Vec::new(),
         });
         grad_series.push(Series {
             name: s.clone(),
@@ -321,6 +349,7 @@ pub fn convergence(
                 .map(|t| (t.0, t.2))
                 .collect(),
             color: c,
+            errors: Vec::new(),
         });
     }
     let title = format!("{dataset}_{trial}");
@@ -445,6 +474,7 @@ pub fn study_chart(
             name,
             points,
             color: COLORS[k % COLORS.len()],
+            errors: Vec::new(),
         })
         .collect();
     let (title, xlabel, ylabel) = labels;

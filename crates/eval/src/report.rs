@@ -1,5 +1,6 @@
 //! `table1.md`: Table I laid out like the paper's, from the rows of `table1.csv` only.
 
+use crate::stats::CellStats;
 use crate::table1::{DATASETS, Row};
 use std::fmt::Write;
 
@@ -69,8 +70,8 @@ fn pct(v: Option<f64>) -> String {
     v.map(|x| format!("{x:+.1}%")).unwrap_or_else(|| "—".into())
 }
 
-/// Renders the markdown report.
-pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
+/// Renders the markdown report (`stats`: the Monte-Carlo statistics of the same rows).
+pub fn render(rows: &[Row], data_label: &str, solvers: &[String], stats: &[CellStats]) -> String {
     let find = |d: &str, k: usize, s: &str| {
         rows.iter()
             .rev()
@@ -87,6 +88,18 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
         (ia, a.1).cmp(&(ib, b.1))
     });
     trials.dedup_by(|a, b| a.0 == b.0 && a.1 == b.1);
+    // With several trials per noise level the rows are told apart by their trial number.
+    let replicated = trials
+        .windows(2)
+        .any(|w| w[0].0 == w[1].0 && w[0].2 == w[1].2);
+    let display_name = |d: &str| -> String { display_name(d).to_string() };
+    let label = |d: &str, k: usize| -> String {
+        if replicated {
+            format!("{} #{k}", display_name(d))
+        } else {
+            display_name(d)
+        }
+    };
     let baselines: Vec<&String> = solvers.iter().filter(|s| *s != "pudq-rtr").collect();
     let mut md = String::new();
     let _ = writeln!(md, "# Table I ({data_label} data)\n");
@@ -105,7 +118,7 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
     rule.push_str("---|---|");
     let _ = writeln!(md, "{header}\n{rule}");
     for (d, k, sw) in &trials {
-        let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+        let mut line = format!("| {} | {:.1e} |", label(d, *k), sw);
         for b in &baselines {
             let r = find(d, *k, b);
             let _ = write!(
@@ -144,7 +157,7 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
     }
     let _ = writeln!(md, "{h}\n{r2}");
     for (d, k, sw) in &trials {
-        let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+        let mut line = format!("| {} | {:.1e} |", label(d, *k), sw);
         let pl = find(d, *k, "pudq-rtr").and_then(|r| r.rpe_l);
         for b in &baselines {
             let _ = write!(
@@ -177,7 +190,7 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
         }
         let _ = writeln!(md, "{h}\n{r2}");
         for (d, k, sw) in &trials {
-            let mut line = format!("| {} | {:.1e} |", display_name(d), sw);
+            let mut line = format!("| {} | {:.1e} |", label(d, *k), sw);
             for s in &certifiable {
                 let r = find(d, *k, s);
                 let _ = write!(
@@ -203,6 +216,8 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
         let _ = writeln!(md, "{}", counts.trim_end_matches(';'));
     }
 
+    render_stats(&mut md, stats, data_label, &display_name);
+
     let _ = writeln!(md, "\n## Runs\n");
     let _ = writeln!(
         md,
@@ -215,7 +230,7 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
                 let _ = writeln!(
                     md,
                     "| {} | {:.1e} | {} | {} | {} | {} | {} | {} |",
-                    display_name(d),
+                    label(d, *k),
                     sw,
                     s,
                     r.iterations
@@ -253,7 +268,7 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
                 let _ = writeln!(
                     md,
                     "| {} | {:.1e} | {} | {} | {:.1e} | {} | {} | {:.1e} | {} |",
-                    display_name(d),
+                    label(d, *k),
                     sw,
                     s,
                     sci(r.rpe_l),
@@ -267,4 +282,61 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String]) -> String {
         }
     }
     md
+}
+
+/// The statistics section: one line per (dataset, noise level, solver).
+fn render_stats(
+    md: &mut String,
+    stats: &[CellStats],
+    data_label: &str,
+    display_name: &dyn Fn(&str) -> String,
+) {
+    let cells: Vec<&CellStats> = stats.iter().filter(|c| c.data == data_label).collect();
+    if cells.is_empty() {
+        return;
+    }
+    let max_n = cells.iter().map(|c| c.n).max().unwrap_or(0);
+    let _ = writeln!(
+        md,
+        "\n## Statistics over trials (`table1_stats.csv`)\n\n\
+         Per noise level: mean [95% percentile-bootstrap CI of the mean, 2000 resamples] and median \
+         over its trials (up to {max_n} here); PUDQ-RTR's paired percent change in RPE-L against each \
+         column, `100 (PUDQ-RTR - column) / column` per trial, with its CI, and the fraction of trials \
+         PUDQ-RTR wins; certified and converged counts.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| Dataset | sigma_w | solver | n | RPE-L mean [95% CI] | RPE-L median | RPE-E mean [95% CI] | PUDQ-RTR change [95% CI] | PUDQ-RTR wins | certified | converged |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+    for c in cells {
+        let change = match (
+            c.pudq_change_pct_mean,
+            c.pudq_change_pct_ci_lo,
+            c.pudq_change_pct_ci_hi,
+        ) {
+            (Some(m), Some(lo), Some(hi)) => format!("{m:+.1}% [{lo:+.1}, {hi:+.1}]"),
+            _ => "—".into(),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {:.1e} | {} | {} | {:.3e} [{:.3e}, {:.3e}] | {:.3e} | {:.3e} [{:.3e}, {:.3e}] | {} | {} | {} | {} |",
+            display_name(&c.dataset),
+            c.sigma_w,
+            c.solver,
+            c.n,
+            c.rpe_l_mean,
+            c.rpe_l_ci_lo,
+            c.rpe_l_ci_hi,
+            c.rpe_l_median,
+            c.rpe_e_mean,
+            c.rpe_e_ci_lo,
+            c.rpe_e_ci_hi,
+            change,
+            c.pudq_win_fraction
+                .map_or("—".to_string(), |w| format!("{:.0}%", 100.0 * w)),
+            c.certified.map_or("—".to_string(), |v| v.to_string()),
+            c.converged
+        );
+    }
 }

@@ -83,6 +83,12 @@ pub struct Row {
     /// output). Absent from rows of earlier versions.
     #[serde(default)]
     pub rpe_l_unpolished: Option<f64>,
+    /// Noise level index (1-based) of the trial. Absent from rows of earlier versions.
+    #[serde(default)]
+    pub level: Option<usize>,
+    /// Replicate of the trial within its noise level (1-based).
+    #[serde(default)]
+    pub replicate: Option<usize>,
 }
 
 impl Row {
@@ -106,6 +112,10 @@ pub struct Trial {
     pub trial: usize,
     /// Noise level.
     pub sigma_w: f64,
+    /// Noise level index (1-based).
+    pub level: usize,
+    /// Replicate within the level (1-based).
+    pub replicate: usize,
     /// The noisy g2o file.
     pub file: PathBuf,
     /// The ground-truth g2o file.
@@ -131,7 +141,7 @@ pub fn discover(
                 truth.display()
             ));
         }
-        for k in 1..=99usize {
+        for k in 1..=100_000usize {
             let file = dir.join(format!("{d}_{k}.g2o"));
             if !file.is_file() {
                 break;
@@ -139,9 +149,15 @@ pub fn discover(
             if trials.is_some_and(|t| !t.contains(&k)) {
                 continue;
             }
-            let sigma_w = manifest
-                .as_ref()
-                .and_then(|m| m["trials"][format!("{d}_{k}")]["sigma_w"].as_f64())
+            let entry = manifest.as_ref().map(|m| &m["trials"][format!("{d}_{k}")]);
+            let level = entry
+                .and_then(|e| e["level"].as_u64())
+                .map_or(k, |v| v as usize);
+            let replicate = entry
+                .and_then(|e| e["replicate"].as_u64())
+                .map_or(1, |v| v as usize);
+            let sigma_w = entry
+                .and_then(|e| e["sigma_w"].as_f64())
                 .or_else(|| PUBLISHED_SIGMA_W.get(k - 1).copied())
                 .ok_or_else(|| {
                     format!(
@@ -153,6 +169,8 @@ pub fn discover(
                 dataset: d.clone(),
                 trial: k,
                 sigma_w,
+                level,
+                replicate,
                 file,
                 truth: truth.clone(),
             });
@@ -345,6 +363,8 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         settings: settings_of(solver),
         code_version: version.to_string(),
         rpe_l_unpolished: None,
+        level: Some(t.level),
+        replicate: Some(t.replicate),
     };
     let exe = match std::env::current_exe() {
         Ok(e) => e,
@@ -458,6 +478,63 @@ pub struct Sweep {
     pub keep_failed: bool,
     /// Per-run timeout, seconds.
     pub timeout: f64,
+    /// Child solves run at once.
+    pub jobs: usize,
+    /// Run only shard `k` of `n` (1-based `k`) of the jobs, balanced by expected cost.
+    pub shard: Option<(usize, usize)>,
+}
+
+/// Relative cost of a solver column (measured on the published sweep: seconds per trial of the
+/// same size, rounded), for balancing shards and ordering parallel runs.
+fn solver_weight(solver: &str) -> f64 {
+    match solver {
+        "cartan-sync" => 8.0,
+        s if s.ends_with(":odometry") => 5.0,
+        "sesync" => 3.0,
+        "cpl-sync" | "pudq-rtr" | "lm-se2" => 1.0,
+        _ => 2.0,
+    }
+}
+
+/// The expected cost of a job: the trial file's size (a proxy for its number of poses and edges)
+/// times the solver's weight.
+fn expected_cost(t: &Trial, solver: &str) -> f64 {
+    let bytes = std::fs::metadata(&t.file).map(|m| m.len()).unwrap_or(1) as f64;
+    bytes * solver_weight(solver)
+}
+
+/// Longest-processing-time order of job indices (largest expected cost first, ties by index) and,
+/// for `n` shards, the shard (0-based) each job is assigned to: each job in that order goes to the
+/// currently least loaded shard (ties to the lowest). Deterministic for a given job list.
+pub fn schedule(costs: &[f64], n: usize) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..costs.len()).collect();
+    order.sort_by(|&a, &b| costs[b].total_cmp(&costs[a]).then(a.cmp(&b)));
+    let mut load = vec![0.0f64; n.max(1)];
+    let mut shard = vec![0; costs.len()];
+    for &j in &order {
+        let (best, _) = load
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1).then(a.0.cmp(&b.0)))
+            .unwrap_or((0, &0.0));
+        shard[j] = best;
+        load[best] += costs[j];
+    }
+    (order, shard)
+}
+
+/// Parses `k/n` with `1 <= k <= n`.
+pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("--shard {s}: expected k/n with 1 <= k <= n (e.g. 1/4)");
+    let (k, n) = s.split_once('/').ok_or_else(bad)?;
+    let (k, n): (usize, usize) = (
+        k.trim().parse().map_err(|_| bad())?,
+        n.trim().parse().map_err(|_| bad())?,
+    );
+    if k == 0 || n == 0 || k > n {
+        return Err(bad());
+    }
+    Ok((k, n))
 }
 
 /// Whether a finished row of this code version stands (is skipped by a re-run): `ok` rows do; failed
@@ -525,6 +602,38 @@ impl FolderLock {
     }
 }
 
+/// Records the sweep's configuration in `<out>/sweep.json`: every job of the unsharded sweep with
+/// the shard it belongs to, so that `pgo table1 merge` can tell missing and duplicate rows.
+fn write_sweep_description(
+    s: &Sweep,
+    all_jobs: &[(&Trial, &String)],
+    n_shards: usize,
+    k_shard: usize,
+    shard_of: &[usize],
+) -> Result<(), String> {
+    let jobs: Vec<serde_json::Value> = all_jobs
+        .iter()
+        .zip(shard_of)
+        .map(|((t, sv), sh)| {
+            serde_json::json!({"dataset": t.dataset, "trial": t.trial, "solver": sv,
+                "settings": settings_of(sv), "shard": sh + 1})
+        })
+        .collect();
+    let desc = serde_json::json!({
+        "data": s.data_label,
+        "data_dir": s.data_dir.display().to_string(),
+        "datasets": s.datasets,
+        "solvers": s.solvers,
+        "shard": format!("{}/{}", k_shard + 1, n_shards),
+        "jobs": jobs,
+    });
+    let path = s.out.join("sweep.json");
+    let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
+    let text = serde_json::to_string_pretty(&desc).map_err(|e| e.to_string())?;
+    std::fs::write(&tmp, text + "\n").map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// What a sweep did.
 pub struct SweepSummary {
     /// Rows computed now.
@@ -553,9 +662,22 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         return Err(format!("{}: no trials found", s.data_dir.display()));
     }
     let version = code_version();
-    let jobs: Vec<(&Trial, &String)> = trials
+    let all_jobs: Vec<(&Trial, &String)> = trials
         .iter()
         .flat_map(|t| s.solvers.iter().map(move |sv| (t, sv)))
+        .collect();
+    let costs: Vec<f64> = all_jobs
+        .iter()
+        .map(|(t, sv)| expected_cost(t, sv))
+        .collect();
+    let (n_shards, k_shard) = s.shard.map_or((1, 0), |(k, n)| (n, k - 1));
+    let (order, shard_of) = schedule(&costs, n_shards);
+    write_sweep_description(s, &all_jobs, n_shards, k_shard, &shard_of)?;
+    // This shard's jobs, longest first (the order that shortens a parallel run).
+    let jobs: Vec<(&Trial, &String)> = order
+        .iter()
+        .filter(|&&j| shard_of[j] == k_shard)
+        .map(|&j| all_jobs[j])
         .collect();
     // Rows of these jobs are recomputed when forced, when another code version or other settings
     // produced them (a result belongs to the code and configuration that computed it), or when they
@@ -590,32 +712,72 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} [{elapsed_precise}] {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let (mut run, mut skipped, mut failures) = (0, 0, 0);
-    for (t, sv) in jobs {
-        let key = (
-            s.data_label.clone(),
-            t.dataset.clone(),
-            t.trial,
-            sv.clone(),
-            settings_of(sv),
-        );
-        if done.contains(&key) {
-            skipped += 1;
+    let mut skipped = 0;
+    let pending: std::collections::VecDeque<(&Trial, &String)> = jobs
+        .into_iter()
+        .filter(|(t, sv)| {
+            let key = (
+                s.data_label.clone(),
+                t.dataset.clone(),
+                t.trial,
+                (*sv).clone(),
+                settings_of(sv),
+            );
+            let d = done.contains(&key);
+            if d {
+                skipped += 1;
+                bar.inc(1);
+            }
+            !d
+        })
+        .collect();
+    let (mut run, mut failures) = (0, 0);
+    // `jobs` workers take jobs from the queue and run them as child processes; this thread alone
+    // appends the rows, one at a time, as they finish.
+    let queue = std::sync::Mutex::new(pending);
+    let (tx, rx) = std::sync::mpsc::channel::<Row>();
+    let mut append_error = None;
+    std::thread::scope(|scope| {
+        for _ in 0..s.jobs.max(1) {
+            let tx = tx.clone();
+            let (queue, version) = (&queue, &version);
+            scope.spawn(move || {
+                loop {
+                    let next = queue.lock().map(|mut q| q.pop_front()).unwrap_or(None);
+                    let Some((t, sv)) = next else { break };
+                    let row = run_one(t, sv, &s.data_label, &s.out, s.timeout, version);
+                    if tx.send(row).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for row in rx {
+            if row.status != "ok" {
+                failures += 1;
+                bar.println(format!(
+                    "{}_{} {}: {}",
+                    row.dataset, row.trial, row.solver, row.status
+                ));
+            }
+            bar.set_message(format!("{}_{} {}", row.dataset, row.trial, row.solver));
+            if let Err(e) = append_row(&csv_path, &row) {
+                append_error = Some(e);
+                // Stop handing out work; the runs in flight finish and are dropped.
+                if let Ok(mut q) = queue.lock() {
+                    q.clear();
+                }
+            }
+            rows.push(row);
+            run += 1;
             bar.inc(1);
-            continue;
         }
-        bar.set_message(format!("{}_{} {}", t.dataset, t.trial, sv));
-        let row = run_one(t, sv, &s.data_label, &s.out, s.timeout, &version);
-        if row.status != "ok" {
-            failures += 1;
-            bar.println(format!("{}_{} {}: {}", t.dataset, t.trial, sv, row.status));
-        }
-        append_row(&csv_path, &row)?;
-        rows.push(row);
-        run += 1;
-        bar.inc(1);
-    }
+    });
     bar.finish_and_clear();
+    if let Some(e) = append_error {
+        return Err(e);
+    }
     Ok(SweepSummary {
         run,
         skipped,

@@ -223,6 +223,7 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
     let out = tmp("t1kill");
     let _ = std::fs::remove_dir_all(&out);
     let o = out.display().to_string();
+    // Two child solves at a time: rows still appended one by one, resumed without loss.
     let args = [
         "table1",
         "--data-dir",
@@ -233,6 +234,8 @@ fn killed_sweep_resumes_without_losing_or_duplicating_rows() {
         "M3500",
         "--solvers",
         "pudq-rtr,sesync,cartan-sync",
+        "--jobs",
+        "2",
     ];
     let csv_path = out.join("table1.csv");
     let mut child = Command::new(env!("CARGO_BIN_EXE_pgo"))
@@ -681,11 +684,19 @@ fn a_killed_child_is_a_failed_row() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let children = format!("/proc/{}/task/{}/children", child.id(), child.id());
+    // Children are spawned by the sweep's worker threads: each thread's task lists its own.
+    let tasks = format!("/proc/{}/task", child.id());
     let start = std::time::Instant::now();
     let mut killed = false;
     while !killed && start.elapsed().as_secs() < 60 {
-        let pids = std::fs::read_to_string(&children).unwrap_or_default();
+        let pids: String = std::fs::read_dir(&tasks)
+            .map(|d| {
+                d.flatten()
+                    .map(|t| std::fs::read_to_string(t.path().join("children")).unwrap_or_default())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            })
+            .unwrap_or_default();
         // Only a `pgo solve` child (the sweep also runs git for its code version).
         for pid in pids.split_whitespace() {
             let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
@@ -696,6 +707,9 @@ fn a_killed_child_is_a_failed_row() {
                     .status()
                     .unwrap()
                     .success();
+                if killed {
+                    break;
+                }
             }
         }
         std::thread::sleep(std::time::Duration::from_millis(1));
@@ -799,4 +813,173 @@ fn solvers_are_invariant_to_the_scale_of_the_information() {
             );
         }
     }
+}
+
+/// Canonical content of a table1.csv: every row without its timing and version columns, sorted.
+fn canonical_rows(path: &std::path::Path) -> Vec<Vec<String>> {
+    let mut rdr = csv::Reader::from_path(path).unwrap();
+    let header = rdr.headers().unwrap().clone();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !matches!(*h, "time_s" | "init_time_s" | "code_version"))
+        .map(|(i, _)| i)
+        .collect();
+    let mut rows: Vec<Vec<String>> = rdr
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            keep.iter().map(|&i| r[i].to_string()).collect()
+        })
+        .collect();
+    rows.sort();
+    rows
+}
+
+/// Three shards merged give the unsharded table (up to row order and timing); a shard given twice
+/// is reported as duplicate rows, a missing shard makes the merge fail.
+#[test]
+fn sharded_sweeps_merge_into_the_unsharded_table() {
+    let base = tmp("t1shards");
+    let _ = std::fs::remove_dir_all(&base);
+    let dd = data_dir();
+    let sweep = |dir: &str, extra: &[&str]| {
+        let o = base.join(dir).display().to_string();
+        let mut args = vec![
+            "table1",
+            "--quick",
+            "--data-dir",
+            &dd,
+            "--out",
+            &o,
+            "--solvers",
+            "pudq-rtr,sesync,cpl-sync",
+        ];
+        args.extend_from_slice(extra);
+        summary(&pgo(&args))
+    };
+    let whole = sweep("whole", &["--jobs", "1"]);
+    assert_eq!(whole["rows_run"].as_u64(), Some(15));
+    let mut run = 0;
+    for k in 1..=3 {
+        let j = sweep(&format!("s{k}"), &["--shard", &format!("{k}/3")]);
+        run += j["rows_run"].as_u64().unwrap();
+        assert!(j["rows_run"].as_u64().unwrap() >= 4, "shard {k}: {j}");
+    }
+    assert_eq!(run, 15, "the shards partition the jobs");
+    let shards: Vec<String> = (1..=3)
+        .map(|k| base.join(format!("s{k}")).display().to_string())
+        .collect();
+    let out = base.join("merged").display().to_string();
+    let mut args = vec!["table1", "merge"];
+    args.extend(shards.iter().map(String::as_str));
+    args.extend(["--out", &out]);
+    let j = summary(&pgo(&args));
+    assert_eq!(
+        (j["rows"].as_u64(), j["expected"].as_u64()),
+        (Some(15), Some(15))
+    );
+    assert_eq!(
+        canonical_rows(&base.join("merged/table1.csv")),
+        canonical_rows(&base.join("whole/table1.csv"))
+    );
+    for f in [
+        "table1.md",
+        "table1_stats.csv",
+        "fig4_rpe_reduction.png",
+        "fig3_trajectory.png",
+        "convergence.png",
+    ] {
+        assert!(base.join("merged").join(f).is_file(), "{f}");
+    }
+    // The markdown's tables equal the unsharded run's (the Runs table has timings: cut there).
+    let cut = |p: std::path::PathBuf| {
+        let t = std::fs::read_to_string(p).unwrap();
+        t[..t.find("## Runs").unwrap()].to_string()
+    };
+    assert_eq!(
+        cut(base.join("merged/table1.md")),
+        cut(base.join("whole/table1.md"))
+    );
+    // A duplicated shard is reported; a missing one fails.
+    let mut dup = args.clone();
+    dup.insert(3, &shards[0]);
+    let out2 = base.join("merged2").display().to_string();
+    let n = dup.len();
+    dup[n - 1] = &out2;
+    let j = summary(&pgo(&dup));
+    assert!(!j["duplicates"].as_array().unwrap().is_empty());
+    let out3 = base.join("merged3").display().to_string();
+    let res = pgo(&["table1", "merge", &shards[0], &shards[1], "--out", &out3]);
+    assert!(!res.status.success());
+    assert!(stderr(&res).contains("missing"), "{}", stderr(&res));
+    // Bad shard specifications are refused by the parser.
+    for bad in ["0/3", "4/3", "1-3", "x/2"] {
+        let o = base.join("bad").display().to_string();
+        let res = pgo(&[
+            "table1",
+            "--quick",
+            "--data-dir",
+            &dd,
+            "--out",
+            &o,
+            "--shard",
+            bad,
+        ]);
+        assert_eq!(res.status.code(), Some(2), "{bad}");
+    }
+}
+
+/// `--trials-per-level K` generates K trials per noise level (the first of each is the K = 1 file)
+/// and writes per-level statistics with confidence intervals.
+#[test]
+fn monte_carlo_sweeps_write_statistics() {
+    let base = tmp("t1mc");
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_pgo"))
+            .args(args)
+            .current_dir(&base)
+            .output()
+            .unwrap()
+    };
+    let j = summary(&run(&[
+        "table1",
+        "--quick",
+        "--trials-per-level",
+        "3",
+        "--solvers",
+        "pudq-rtr,sesync",
+        "--trials",
+        "1,2,3,13,14,15",
+    ]));
+    assert_eq!(j["rows_run"].as_u64(), Some(12));
+    assert!(base.join("results/k3/table1_stats.csv").is_file());
+    let k1 = base.join("datasets/generated-k3/Grid1000_1.g2o");
+    assert!(k1.is_file() && base.join("datasets/generated-k3/Grid1000_15.g2o").is_file());
+    let mut rdr = csv::Reader::from_path(base.join("results/k3/table1_stats.csv")).unwrap();
+    let header = rdr.headers().unwrap().clone();
+    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    // Two levels (1 and 5) x two solvers, three trials each.
+    assert_eq!(rows.len(), 4);
+    for r in &rows {
+        assert_eq!(&r[col("n")], "3");
+        let (lo, m, hi): (f64, f64, f64) = (
+            r[col("rpe_l_ci_lo")].parse().unwrap(),
+            r[col("rpe_l_mean")].parse().unwrap(),
+            r[col("rpe_l_ci_hi")].parse().unwrap(),
+        );
+        assert!(lo <= m && m <= hi && lo < hi, "{r:?}");
+        if &r[col("solver")] == "sesync" {
+            let w: f64 = r[col("pudq_win_fraction")].parse().unwrap();
+            assert!(w > 0.5, "PUDQ-RTR beats SE-Sync on most trials: {r:?}");
+        }
+    }
+    let md = std::fs::read_to_string(base.join("results/k3/table1.md")).unwrap();
+    assert!(
+        md.contains("## Statistics over trials") && md.contains("Grid1000 #2"),
+        "{md}"
+    );
 }
