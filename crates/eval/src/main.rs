@@ -6,6 +6,7 @@
 mod bench;
 mod cayley_study;
 mod evaluate;
+mod external;
 mod generate;
 mod info;
 mod init;

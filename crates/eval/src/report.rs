@@ -221,15 +221,15 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String], stats: &[CellS
     let _ = writeln!(md, "\n## Runs\n");
     let _ = writeln!(
         md,
-        "| Dataset | sigma_w | solver | iterations | time (s) | certified | stop | status |"
+        "| Dataset | sigma_w | solver | iterations | time (s) | se2 cost | isotropic cost | certified | stop | status |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for (d, k, sw) in &trials {
         for s in solvers {
             if let Some(r) = find(d, *k, s) {
                 let _ = writeln!(
                     md,
-                    "| {} | {:.1e} | {} | {} | {} | {} | {} | {} |",
+                    "| {} | {:.1e} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     label(d, *k),
                     sw,
                     s,
@@ -238,6 +238,12 @@ pub fn render(rows: &[Row], data_label: &str, solvers: &[String], stats: &[CellS
                         .unwrap_or_else(|| "—".into()),
                     r.time_s
                         .map(|v| format!("{v:.3}"))
+                        .unwrap_or_else(|| "—".into()),
+                    r.cost_se2
+                        .map(|v| format!("{v:.6e}"))
+                        .unwrap_or_else(|| "—".into()),
+                    r.cost_isotropic
+                        .map(|v| format!("{v:.6e}"))
                         .unwrap_or_else(|| "—".into()),
                     r.certified
                         .map(|v| v.to_string())

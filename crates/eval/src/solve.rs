@@ -13,9 +13,18 @@ use std::time::Instant;
 /// Arguments of `pgo solve`.
 #[derive(Args)]
 pub(crate) struct SolveArgs {
-    /// Solver.
-    #[arg(long, default_value = "pudq-rtr", value_parser = clap::builder::PossibleValuesParser::new(SOLVERS))]
+    /// Solver: one of the built-in ones, or `external:NAME` from the solver registry.
+    #[arg(long, default_value = "pudq-rtr", value_parser = parse_solver)]
     solver: String,
+    /// The registry of external solvers (default: solvers.toml here, else at the repository root).
+    #[arg(long)]
+    solvers_file: Option<PathBuf>,
+    /// External solvers: do not run the registry's setup command (a sweep runs it once).
+    #[arg(long)]
+    skip_setup: bool,
+    /// External solvers: the value of `{threads}`.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Input pose graph (g2o / TORO).
     #[arg(long)]
     input: PathBuf,
@@ -75,6 +84,18 @@ pub(crate) const SOLVERS: [&str; 7] = [
     "lm-se2",
     "cayley-sdp",
 ];
+
+/// A built-in solver name or `external:NAME`.
+pub(crate) fn parse_solver(s: &str) -> Result<String, String> {
+    if SOLVERS.contains(&s) || s.strip_prefix("external:").is_some_and(|n| !n.is_empty()) {
+        Ok(s.to_string())
+    } else {
+        Err(format!(
+            "unknown solver '{s}' (expected {}, or external:NAME from the solver registry)",
+            SOLVERS.join(", ")
+        ))
+    }
+}
 
 /// Largest graph `cayley-sdp` accepts (clarabel needs minutes beyond ~150 poses).
 const CAYLEY_MAX_POSES: usize = 1000;
@@ -383,6 +404,7 @@ type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::
 pub(crate) fn run(a: SolveArgs) -> CmdResult {
     let g = read(&a.input, &a.read, true)?;
     let (poses, mut summary) = match a.solver.as_str() {
+        s if s.starts_with("external:") => solve_external(&a, &g)?,
         "lm-se2" => solve_lm(&a, &g)?,
         "cayley-sdp" => solve_cayley(&a, &g)?,
         "pudq-rtr" => solve_pudq(&a, &g)?,
@@ -409,9 +431,55 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     if let Some(out) = &a.output {
         posegraph::write_g2o(&g.with_poses(&poses), out)?;
     }
+    // Every solver's estimate in both objectives, so solvers compare on them too.
+    summary["cost_se2"] = json!(pudq_pgo::objective(&g, &poses, InformationModel::Se2)?);
+    summary["cost_isotropic"] = json!(sesync::isotropic_cost(&g, &poses)?);
     add_truth_metrics(&a, &g, &poses, &mut summary, "")?;
     summary["status"] = json!("ok");
     Ok(summary)
+}
+
+/// An external solver from the registry (`crate::external`): whole-process time, its own reported
+/// numbers when it prints a JSON line.
+fn solve_external(a: &SolveArgs, g: &PoseGraph) -> Solved {
+    let name = a.solver.trim_start_matches("external:");
+    let registry = crate::external::load(a.solvers_file.as_deref())?;
+    let r = crate::external::run(
+        &registry,
+        name,
+        g,
+        &a.input,
+        a.threads,
+        a.time_limit,
+        a.skip_setup,
+    )?;
+    let rep = r.reported.clone().unwrap_or(serde_json::Value::Null);
+    let cost = pudq_pgo::objective(g, &r.poses, InformationModel::Se2)?;
+    println!(
+        "{}: external solver {name} ({}): {:.4} s whole process{}, se2 cost {:.10e}",
+        a.input.display(),
+        registry.path.display(),
+        r.wall_s,
+        rep["time_s"]
+            .as_f64()
+            .map(|t| format!(" ({t:.4} s reported)"))
+            .unwrap_or_default(),
+        cost
+    );
+    let summary = json!({
+        "solver": a.solver,
+        "iterations": rep["iterations"].as_u64(),
+        "inner_iterations": null,
+        "cost": cost,
+        "grad_norm": null,
+        "time_s": r.wall_s,
+        "reported_time_s": rep["time_s"].as_f64(),
+        "init_time_s": r.init_s,
+        "stop": rep["stop"].as_str().unwrap_or("external"),
+        "reported": rep,
+        "registry": registry.path.display().to_string(),
+    });
+    Ok((r.poses, summary))
 }
 
 /// PUDQ-RTR (Algorithm 1).

@@ -33,8 +33,12 @@ pub const SOLVERS: [&str; 7] = [
     "lm-se2:odometry",
 ];
 
-/// Splits `name[:init]`.
+/// Splits `name[:init]`; an external solver `external:NAME` is one name (its registry entry says
+/// how it starts).
 pub fn split_solver(s: &str) -> (&str, &str) {
+    if s.starts_with("external:") {
+        return (s, "chordal");
+    }
     s.split_once(':').unwrap_or((s, "chordal"))
 }
 
@@ -89,6 +93,13 @@ pub struct Row {
     /// Replicate of the trial within its noise level (1-based).
     #[serde(default)]
     pub replicate: Option<usize>,
+    /// The estimate's cost in the se2 objective (PUDQ-RTR's and GTSAM's, `1/2 sum`), whatever
+    /// objective the solver minimized.
+    #[serde(default)]
+    pub cost_se2: Option<f64>,
+    /// The estimate's cost in SE-Sync's isotropic objective `F`.
+    #[serde(default)]
+    pub cost_isotropic: Option<f64>,
 }
 
 impl Row {
@@ -333,7 +344,8 @@ fn finite(v: &serde_json::Value) -> Option<f64> {
 }
 
 /// Runs one solve as a child process with a hard timeout; returns the row.
-fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, version: &str) -> Row {
+fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
+    let (data, out, timeout) = (s.data_label.as_str(), s.out.as_path(), s.timeout);
     let tag = solver.replace(':', "-");
     let trace = out
         .join("traces")
@@ -360,12 +372,18 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         rank: None,
         stop: String::new(),
         status: String::new(),
-        settings: settings_of(solver),
+        settings: s.settings(solver),
         code_version: version.to_string(),
         rpe_l_unpolished: None,
         level: Some(t.level),
         replicate: Some(t.replicate),
+        cost_se2: None,
+        cost_isotropic: None,
     };
+    if let Some(why) = s.external.get(solver).and_then(|x| x.setup_error.as_ref()) {
+        row.status = format!("failed: {why}");
+        return row;
+    }
     let exe = match std::env::current_exe() {
         Ok(e) => e,
         Err(e) => {
@@ -373,8 +391,23 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
             return row;
         }
     };
-    let child = Command::new(exe)
-        .args(["solve", "--solver", base, "--init", init])
+    let mut cmd = Command::new(exe);
+    // An external solver runs in a process group of its own, which its `pgo solve` kills at the
+    // timeout (a kill of `pgo solve`'s group would not reach it); the hard kill below comes later.
+    let mut hard_timeout = timeout;
+    if let Some(x) = s.external.get(solver) {
+        cmd.args(["solve", "--solver", base, "--skip-setup", "--solvers-file"])
+            .arg(&x.registry)
+            .arg("--time-limit")
+            .arg(timeout.to_string());
+        hard_timeout = timeout + 10.0;
+    } else {
+        cmd.args(["solve", "--solver", base, "--init", init]);
+    }
+    // Its own process group, so that a timeout also ends what it started (an external solver).
+    #[cfg(unix)]
+    std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+    let child = cmd
         .arg("--input")
         .arg(&t.file)
         .arg("--truth")
@@ -397,8 +430,8 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
     loop {
         match child.try_wait() {
             Ok(Some(_)) => break,
-            Ok(None) if start.elapsed().as_secs_f64() > timeout => {
-                let _ = child.kill();
+            Ok(None) if start.elapsed().as_secs_f64() > hard_timeout => {
+                crate::external::kill_group(&mut child);
                 let _ = child.wait();
                 row.status = "timeout".into();
                 row.stop = format!("timeout after {timeout} s");
@@ -427,6 +460,8 @@ fn run_one(t: &Trial, solver: &str, data: &str, out: &Path, timeout: f64, versio
         (true, Some(j)) => {
             row.rpe_l = finite(&j["rpe_l"]);
             row.rpe_l_unpolished = finite(&j["rpe_l_unpolished"]);
+            row.cost_se2 = finite(&j["cost_se2"]);
+            row.cost_isotropic = finite(&j["cost_isotropic"]);
             row.rpe_e = finite(&j["rpe_e"]);
             row.ate = finite(&j["ate"]);
             row.iterations = j["iterations"].as_u64();
@@ -482,6 +517,28 @@ pub struct Sweep {
     pub jobs: usize,
     /// Run only shard `k` of `n` (1-based `k`) of the jobs, balanced by expected cost.
     pub shard: Option<(usize, usize)>,
+    /// The external solver columns (`external:NAME`), by column name.
+    pub external: std::collections::HashMap<String, ExternalColumn>,
+}
+
+/// An external solver column of a sweep.
+pub struct ExternalColumn {
+    /// The registry file (passed to each child).
+    pub registry: PathBuf,
+    /// The resume key's settings: the entry's command and initialization.
+    pub settings: String,
+    /// Why its setup command failed (then every row of the column fails with this reason).
+    pub setup_error: Option<String>,
+}
+
+impl Sweep {
+    /// The settings string of a column (part of the resume key).
+    pub fn settings(&self, solver: &str) -> String {
+        match self.external.get(solver) {
+            Some(x) => x.settings.clone(),
+            None => settings_of(solver),
+        }
+    }
 }
 
 /// Relative cost of a solver column (measured on the published sweep: seconds per trial of the
@@ -616,7 +673,7 @@ fn write_sweep_description(
         .zip(shard_of)
         .map(|((t, sv), sh)| {
             serde_json::json!({"dataset": t.dataset, "trial": t.trial, "solver": sv,
-                "settings": settings_of(sv), "shard": sh + 1})
+                "settings": s.settings(sv), "shard": sh + 1})
         })
         .collect();
     let desc = serde_json::json!({
@@ -700,7 +757,7 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
         !(jobs_cells.contains(&cell)
             && (s.force
                 || r.code_version != version
-                || r.settings != settings_of(&r.solver)
+                || r.settings != s.settings(&r.solver)
                 || !row_stands(r, s.keep_failed, s.timeout)))
     });
     if rows.len() != before {
@@ -721,7 +778,7 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
                 t.dataset.clone(),
                 t.trial,
                 (*sv).clone(),
-                settings_of(sv),
+                s.settings(sv),
             );
             let d = done.contains(&key);
             if d {
@@ -745,7 +802,7 @@ pub fn run(s: &Sweep) -> Result<SweepSummary, String> {
                 loop {
                     let next = queue.lock().map(|mut q| q.pop_front()).unwrap_or(None);
                     let Some((t, sv)) = next else { break };
-                    let row = run_one(t, sv, &s.data_label, &s.out, s.timeout, version);
+                    let row = run_one(t, sv, s, version);
                     if tx.send(row).is_err() {
                         break;
                     }

@@ -84,6 +84,10 @@ struct SweepArgs {
     /// Run only shard k of n (1-based: 1/4 .. 4/4) of the jobs, balanced by expected cost.
     #[arg(long, value_parser = table1::parse_shard)]
     shard: Option<(usize, usize)>,
+    /// The registry of external solvers for `external:NAME` columns (default: solvers.toml here,
+    /// else at the repository root).
+    #[arg(long)]
+    solvers_file: Option<PathBuf>,
 }
 
 /// Runs `pgo table1` (or `pgo table1 merge`).
@@ -143,10 +147,32 @@ fn sweep(a: SweepArgs) -> CmdResult {
         .solvers
         .clone()
         .unwrap_or_else(|| table1::SOLVERS.iter().map(|s| s.to_string()).collect());
+    let mut external = HashMap::new();
     for s in &solvers {
+        if let Some(name) = s.strip_prefix("external:") {
+            let registry = crate::external::load(a.solvers_file.as_deref())?;
+            let entry = registry.get(name)?.clone();
+            // The setup runs once here; if it fails, the column's rows fail with the reason.
+            let setup_error = crate::external::setup(&registry, name, &entry).err();
+            if let Some(e) = &setup_error {
+                eprintln!("warning: {e}; the rows of {s} will be failures");
+            }
+            external.insert(
+                s.clone(),
+                table1::ExternalColumn {
+                    registry: registry.path.clone(),
+                    settings: format!("external;command={};init={:?}", entry.command, entry.init),
+                    setup_error,
+                },
+            );
+            continue;
+        }
         let (base, init) = table1::split_solver(s);
         if !SOLVERS.contains(&base) || !["chordal", "odometry", "random", "file"].contains(&init) {
-            return Err(format!("unknown solver '{s}' (expected NAME or NAME:INIT)").into());
+            return Err(format!(
+                "unknown solver '{s}' (expected NAME, NAME:INIT or external:NAME)"
+            )
+            .into());
         }
     }
     let jobs = a
@@ -177,6 +203,7 @@ fn sweep(a: SweepArgs) -> CmdResult {
         timeout: a.timeout,
         jobs,
         shard: a.shard,
+        external,
     };
     let summary = table1::run(&sweep)?;
     let outputs = write_outputs(

@@ -983,3 +983,146 @@ fn monte_carlo_sweeps_write_statistics() {
         "{md}"
     );
 }
+
+/// A broken external solver of each kind (failing, missing, too slow, writing garbage or nothing,
+/// a failing setup) becomes failed rows with the reason; the sweep finishes.
+#[test]
+fn failing_external_solvers_are_failed_rows() {
+    let base = tmp("t1ext-fail");
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let registry = base.join("solvers.toml");
+    std::fs::write(
+        &registry,
+        r#"
+[solvers.crash]
+command = "echo boom >&2; exit 3; : {input} {output}"
+[solvers.missing]
+command = "./no-such-solver {input} {output}"
+[solvers.slow]
+command = "sleep 60; : {output}"
+[solvers.garbage]
+command = "echo 'VERTEX_SE2 0 nope' > {output}"
+[solvers.partial]
+command = "echo 'VERTEX_SE2 0 0 0 0' > {output}"
+[solvers.silent]
+command = "true {input} {output}"
+[solvers.nosetup]
+command = "cp {init} {output}"
+init = "chordal"
+setup = "exit 7"
+[solvers.copy]
+command = "cp {init} {output}"
+init = "odometry"
+"#,
+    )
+    .unwrap();
+    let (o, dd, reg) = (
+        base.join("out").display().to_string(),
+        data_dir(),
+        registry.display().to_string(),
+    );
+    let cols = "external:crash,external:missing,external:slow,external:garbage,external:partial,external:silent,external:nosetup,external:copy";
+    let j = summary(&pgo(&[
+        "table1",
+        "--quick",
+        "--trials",
+        "1",
+        "--data-dir",
+        &dd,
+        "--out",
+        &o,
+        "--solvers",
+        cols,
+        "--solvers-file",
+        &reg,
+        "--timeout",
+        "2",
+    ]));
+    assert_eq!(j["rows_run"].as_u64(), Some(8));
+    assert_eq!(j["failures"].as_u64(), Some(7));
+    let mut rdr = csv::Reader::from_path(base.join("out/table1.csv")).unwrap();
+    let header = rdr.headers().unwrap().clone();
+    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
+    let status: std::collections::HashMap<String, String> = rdr
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            (r[col("solver")].to_string(), r[col("status")].to_string())
+        })
+        .collect();
+    for (solver, reason) in [
+        ("crash", "exited with status 3: boom"),
+        ("missing", "command not found"),
+        ("slow", "timeout"),
+        ("garbage", "unreadable estimate"),
+        ("partial", "does not cover the input"),
+        ("silent", "wrote no estimate"),
+        ("nosetup", "setup of \"nosetup\""),
+    ] {
+        let s = &status[&format!("external:{solver}")];
+        assert!(s.contains(reason), "{solver}: {s}");
+    }
+    // An external solver that returns the harness's odometry start is scored like any other.
+    assert_eq!(status["external:copy"], "ok");
+    // No process of the slow solver outlives its timeout.
+    let ps = Command::new("pgrep")
+        .args(["-f", "sleep 60; :"])
+        .output()
+        .unwrap();
+    assert!(
+        ps.stdout.is_empty(),
+        "an external solver survived its timeout"
+    );
+}
+
+/// GTSAM (PyPI wheel, adapters/gtsam) as two sweep columns: from the harness's chordal start it
+/// reaches lm-se2's minimum to 1e-6 relative on every Grid1000 trial. Skips with a printed reason
+/// only where Python's venv is missing and PGO_REQUIRE_GTSAM is unset (CI sets it).
+#[test]
+fn gtsam_columns_reach_the_lm_se2_minimum() {
+    let venv = Command::new("python3")
+        .args(["-m", "venv", "--help"])
+        .output();
+    if !venv.map(|o| o.status.success()).unwrap_or(false) {
+        assert!(
+            std::env::var_os("PGO_REQUIRE_GTSAM").is_none(),
+            "PGO_REQUIRE_GTSAM is set but python3 -m venv is unavailable"
+        );
+        println!("skipped: python3 with the venv module is not available on this machine");
+        return;
+    }
+    let base = tmp("t1gtsam");
+    let _ = std::fs::remove_dir_all(&base);
+    let (o, dd) = (base.display().to_string(), data_dir());
+    let j = summary(&pgo(&[
+        "table1",
+        "--quick",
+        "--data-dir",
+        &dd,
+        "--out",
+        &o,
+        "--solvers",
+        "lm-se2,external:gtsam-lm:chordal,external:gtsam-lm:lago",
+    ]));
+    assert_eq!(j["failures"].as_u64(), Some(0), "{j}");
+    let mut rdr = csv::Reader::from_path(base.join("table1.csv")).unwrap();
+    let header = rdr.headers().unwrap().clone();
+    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    let cost = |trial: &str, solver: &str| -> f64 {
+        rows.iter()
+            .find(|r| &r[col("trial")] == trial && &r[col("solver")] == solver)
+            .map(|r| r[col("cost_se2")].parse().unwrap())
+            .unwrap()
+    };
+    for k in ["1", "2", "3", "4", "5"] {
+        let (lm, gt) = (cost(k, "lm-se2"), cost(k, "external:gtsam-lm:chordal"));
+        assert!(
+            (lm - gt).abs() <= 1e-6 * lm,
+            "Grid1000_{k}: lm-se2 {lm} vs GTSAM {gt}"
+        );
+    }
+    // From LAGO, GTSAM stalls in a worse minimum on the noisiest trial (as measured in issue 16).
+    assert!(cost("5", "external:gtsam-lm:lago") > cost("5", "lm-se2") * 1.01);
+}

@@ -418,6 +418,18 @@ pub struct PgoResult {
     pub time_s: f64,
 }
 
+/// The PUDQ PGO objective (eq. 10, `1/2 sum e^T Omega_p e`) of `poses` under an information reading:
+/// with [`InformationModel::Se2`], GTSAM's `BetweenFactor<Pose2>` cost of the same poses.
+pub fn objective(
+    graph: &PoseGraph,
+    poses: &[Pose2],
+    information: InformationModel,
+) -> Result<f64, PgoError> {
+    let mut p = PudqPgo::new(graph, information, Preconditioner::None)?;
+    let x: Vec<Pudq> = poses.iter().map(Pudq::from_pose).collect();
+    Ok(rtr::Problem::cost(&mut p, &x))
+}
+
 /// Runs PUDQ-RTR (Algorithm 1) on `graph` from the initial poses `init`.
 pub fn solve(
     graph: &PoseGraph,

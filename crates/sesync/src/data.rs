@@ -61,6 +61,24 @@ impl<const B: usize> EdgePattern<B> {
     }
 }
 
+/// SE-Sync's objective `F` of poses as given (no translation re-optimization), with its isotropic
+/// weights: `sum kappa ||R_j - R_i R~||_F^2 + tau ||t_j - t_i - R_i t~||^2`. O(edges), no
+/// factorization.
+pub fn isotropic_cost(graph: &PoseGraph, poses: &[pudq::Pose2]) -> Result<f64, GraphError> {
+    let mut f = 0.0;
+    for (k, e) in graph.edges.iter().enumerate() {
+        let (kappa, tau) = isotropic_weights(&e.information).ok_or_else(|| {
+            GraphError::LinearAlgebra(format!("edge {k}: singular translational information"))
+        })?;
+        let (ri, rj) = (rot(poses[e.i].theta), rot(poses[e.j].theta));
+        let dr = rj - ri * rot(e.measurement.theta);
+        let dt =
+            poses[e.j].translation() - poses[e.i].translation() - ri * e.measurement.translation();
+        f += kappa * dr.norm_squared() + tau * dt.norm_squared();
+    }
+    Ok(f)
+}
+
 /// The problem data and the cached Laplacian factorization.
 pub struct SyncData {
     /// Number of poses.

@@ -25,7 +25,7 @@ pub mod data;
 pub mod problem;
 pub mod sdp;
 
-pub use data::{SyncData, isotropic_weights};
+pub use data::{SyncData, isotropic_cost, isotropic_weights};
 pub use problem::{Formulation, StiefelProblem};
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
