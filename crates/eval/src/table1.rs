@@ -316,6 +316,17 @@ fn append_row(path: &Path, row: &Row) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// The running `pgo` binary for the child solves. On Linux `/proc/self/exe`, which stays the same
+/// program even when the file is rebuilt during a sweep (`current_exe` then names the new file, or
+/// fails once the old one is unlinked).
+fn self_exe() -> std::io::Result<PathBuf> {
+    let proc_exe = Path::new("/proc/self/exe");
+    if proc_exe.exists() {
+        return Ok(proc_exe.to_path_buf());
+    }
+    std::env::current_exe()
+}
+
 /// The signal that ended a child, if one did (the OOM killer's SIGKILL, a user's Ctrl-C).
 fn killed_by(status: &std::process::ExitStatus) -> Option<i32> {
     #[cfg(unix)]
@@ -384,7 +395,7 @@ fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
         row.status = format!("failed: {why}");
         return row;
     }
-    let exe = match std::env::current_exe() {
+    let exe = match self_exe() {
         Ok(e) => e,
         Err(e) => {
             row.status = format!("failed: {e}");
