@@ -41,14 +41,18 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
         None => default_data_dir()?,
     };
     let exe = std::env::current_exe()?;
+    for s in &a.solvers {
+        crate::solve::parse_solver(s)?;
+    }
     let runs = a.runs.max(1);
     let mut cells = Vec::new();
     println!(
-        "median of {runs} runs, seconds (solve; initialization separately where the solver reports it)"
+        "median of {runs} runs, seconds: whole process (read, initialize, solve, write), the solve as \
+         the solver reports it, its initialization where it reports one"
     );
     println!(
-        "{:<14} {:<12} {:>10} {:>10} {:>6}",
-        "file", "solver", "solve_s", "init_s", "iters"
+        "{:<14} {:<26} {:>10} {:>10} {:>10} {:>6}",
+        "file", "solver", "process_s", "solve_s", "init_s", "iters"
     );
     for f in &a.files {
         let input = dir.join(format!("{f}.g2o"));
@@ -56,13 +60,20 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
             return Err(format!("{}: not found", input.display()).into());
         }
         for s in &a.solvers {
-            let (mut times, mut inits, mut iters) = (Vec::new(), Vec::new(), 0);
+            let (mut times, mut inits, mut walls, mut iters) =
+                (Vec::new(), Vec::new(), Vec::new(), 0);
+            let estimate =
+                std::env::temp_dir().join(format!("pgo-bench-{}.g2o", std::process::id()));
             for _ in 0..runs {
+                let t = std::time::Instant::now();
                 let out = std::process::Command::new(&exe)
                     .args(["solve", "--solver", s])
                     .arg("--input")
                     .arg(&input)
+                    .arg("--output")
+                    .arg(&estimate)
                     .output()?;
+                walls.push(t.elapsed().as_secs_f64());
                 if !out.status.success() {
                     return Err(format!(
                         "{f} {s}: {}",
@@ -73,7 +84,12 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
                 let text = String::from_utf8_lossy(&out.stdout);
                 let j: serde_json::Value =
                     serde_json::from_str(text.lines().last().unwrap_or("{}"))?;
-                times.push(j["time_s"].as_f64().unwrap_or(f64::NAN));
+                times.push(
+                    j["reported_time_s"]
+                        .as_f64()
+                        .or(j["time_s"].as_f64())
+                        .unwrap_or(f64::NAN),
+                );
                 if let Some(i) = j["init_time_s"]
                     .as_f64()
                     .or(j["time_split"]["init"].as_f64())
@@ -82,9 +98,11 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
                 }
                 iters = j["iterations"].as_u64().unwrap_or(0);
             }
-            let (t, i) = (median(&mut times), median(&mut inits));
-            println!("{f:<14} {s:<12} {t:>10.4} {i:>10.4} {iters:>6}");
-            cells.push(json!({"file": f, "solver": s, "solve_s": t, "init_s": if i.is_finite() { json!(i) } else { json!(null) }, "iterations": iters}));
+            let _ = std::fs::remove_file(&estimate);
+            let (t, i, w) = (median(&mut times), median(&mut inits), median(&mut walls));
+            println!("{f:<14} {s:<26} {w:>10.4} {t:>10.4} {i:>10.4} {iters:>6}");
+            cells.push(json!({"file": f, "solver": s, "process_s": w, "solve_s": t,
+                "init_s": if i.is_finite() { json!(i) } else { json!(null) }, "iterations": iters}));
         }
     }
     Ok(json!({"runs": runs, "data_dir": dir.display().to_string(), "cells": cells}))
