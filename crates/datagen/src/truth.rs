@@ -31,6 +31,10 @@ pub struct GridWorld {
     pub radius: f64,
     /// Probability that a pair of poses within `radius` is a loop closure.
     pub p_loop: f64,
+    /// Loop closures per pose to aim for instead of `p_loop`: each pair within `radius` is then a
+    /// loop closure with probability `loops_per_pose * n / pairs` (the walk's revisits grow slowly
+    /// with `n`; this keeps the number of edges per pose fixed). `None`: `p_loop` as given.
+    pub loops_per_pose: Option<f64>,
 }
 
 impl GridWorld {
@@ -43,10 +47,47 @@ impl GridWorld {
             p_turn: 0.2,
             radius: 2.0,
             p_loop: 0.03,
+            loops_per_pose: None,
         }
     }
 
-    /// Manhattan-style (like M3500: N = 3500, M close to 5598).
+    /// This world resized for `n` poses at the preset's density: the square's side grows with
+    /// `sqrt(n / n_ref)` (`n_ref` = 1000, 3500, 10000 for the grid, Manhattan and city presets), so
+    /// the area per pose stays the preset's, and the loop closures per pose are held at the
+    /// preset's (measured at `n_ref`: 0.255, 0.670 and 1.008; see `loops_per_pose`), with the same
+    /// spatial radius. At `n = n_ref` it is the preset itself, byte for byte.
+    pub fn at_constant_density(mut self, n: usize, n_ref: usize) -> Self {
+        if n == n_ref {
+            return self;
+        }
+        let scale = (n as f64 / n_ref.max(1) as f64).sqrt();
+        self.half_width = ((self.half_width as f64 * scale).round() as i64).max(self.block);
+        self.loops_per_pose = Some(match (self.block, n_ref) {
+            (1, _) => 0.255,
+            (_, 3500) => 0.670,
+            _ => 1.008,
+        });
+        self.n = n;
+        self
+    }
+
+    /// The grid preset for `n` poses at Grid1000's density.
+    pub fn grid(n: usize) -> Self {
+        Self::grid1000().at_constant_density(n, 1000)
+    }
+
+    /// The Manhattan preset for `n` poses at M3500's density.
+    pub fn manhattan_scaled(n: usize) -> Self {
+        Self::manhattan(3500).at_constant_density(n, 3500)
+    }
+
+    /// The city preset for `n` poses at City10000's density.
+    pub fn city_scaled(n: usize) -> Self {
+        Self::city(10000).at_constant_density(n, 10000)
+    }
+
+    /// Manhattan-style (like M3500: N = 3500, M close to 5598), in M3500's world whatever `n` (the
+    /// density then grows with `n`; [`GridWorld::manhattan_scaled`] keeps it).
     pub fn manhattan(n: usize) -> Self {
         GridWorld {
             n,
@@ -55,10 +96,12 @@ impl GridWorld {
             p_turn: 0.3,
             radius: 1.0,
             p_loop: 0.121,
+            loops_per_pose: None,
         }
     }
 
-    /// City-style (like City10000: N = 10000, M close to 20687).
+    /// City-style (like City10000: N = 10000, M close to 20687), in City10000's world whatever `n`
+    /// ([`GridWorld::city_scaled`] keeps the density).
     pub fn city(n: usize) -> Self {
         GridWorld {
             n,
@@ -67,6 +110,7 @@ impl GridWorld {
             p_turn: 0.3,
             radius: 1.0,
             p_loop: 0.0614,
+            loops_per_pose: None,
         }
     }
 
@@ -121,6 +165,38 @@ impl GridWorld {
         let key = |p: &Pose2| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
         let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
         let info = Matrix3::identity() * 5e-4;
+        // The earlier non-neighbour poses within the radius of pose j, in index order.
+        let near_pairs =
+            |grid: &HashMap<(i64, i64), Vec<usize>>, j: usize, near: &mut Vec<usize>| {
+                let (cx, cy) = key(&poses[j]);
+                near.clear();
+                for dx in -1..=1 {
+                    for dy in -1..=1 {
+                        if let Some(v) = grid.get(&(cx + dx, cy + dy)) {
+                            near.extend(v.iter().copied().filter(|&i| {
+                                i + 1 < j
+                                    && (poses[i].translation() - poses[j].translation()).norm()
+                                        <= self.radius + 1e-9
+                            }));
+                        }
+                    }
+                }
+                near.sort_unstable();
+            };
+        let mut near: Vec<usize> = Vec::new();
+        let p_loop = match self.loops_per_pose {
+            None => self.p_loop,
+            Some(target) => {
+                let mut pairs = 0usize;
+                let mut g: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+                for j in 0..self.n {
+                    near_pairs(&g, j, &mut near);
+                    pairs += near.len();
+                    g.entry(key(&poses[j])).or_default().push(j);
+                }
+                (target * self.n as f64 / pairs.max(1) as f64).min(1.0)
+            }
+        };
         let mut edges = Vec::new();
         for j in 0..self.n {
             if j > 0 {
@@ -131,19 +207,9 @@ impl GridWorld {
                     information: info,
                 });
             }
-            let (cx, cy) = key(&poses[j]);
-            let mut near: Vec<usize> = Vec::new();
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    if let Some(v) = grid.get(&(cx + dx, cy + dy)) {
-                        near.extend(v.iter().copied().filter(|&i| i + 1 < j));
-                    }
-                }
-            }
-            near.sort_unstable();
-            for i in near {
-                let d = (poses[i].translation() - poses[j].translation()).norm();
-                if d <= self.radius + 1e-9 && rng.random::<f64>() < self.p_loop {
+            near_pairs(&grid, j, &mut near);
+            for &i in &near {
+                if rng.random::<f64>() < p_loop {
                     edges.push(Edge {
                         i,
                         j,
@@ -152,7 +218,7 @@ impl GridWorld {
                     });
                 }
             }
-            grid.entry((cx, cy)).or_default().push(j);
+            grid.entry(key(&poses[j])).or_default().push(j);
         }
         PoseGraph {
             vertices: poses

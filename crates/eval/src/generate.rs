@@ -6,15 +6,28 @@ use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// How `--n` sizes a preset's world.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum World {
+    /// The side grows with sqrt(n / n_ref): constant density.
+    Scaled,
+    /// The preset's world: density grows with n.
+    Fixed,
+}
+
 /// Arguments of `pgo generate`.
 #[derive(Args)]
 pub(crate) struct GenerateArgs {
     /// Ground truth: a preset (grid1000, manhattan, city) or a g2o file whose vertices are the truth.
     #[arg(long)]
     graph: String,
-    /// Number of poses for the manhattan and city presets (defaults: 3500 and 10000).
+    /// Number of poses (defaults: 1000, 3500, 10000 for grid1000, manhattan, city).
     #[arg(long)]
     n: Option<usize>,
+    /// How --n sizes the world: scaled (default) keeps the preset's density (edges per pose,
+    /// revisit rate), fixed keeps the preset's world and packs more poses into it (denser).
+    #[arg(long, value_enum, default_value_t = World::Scaled)]
+    world: World,
     /// Comma-separated noise levels sigma_w.
     #[arg(long, value_delimiter = ',', default_values_t = [1.0e-5, 5.6e-5, 3.2e-4, 1.8e-3, 1.0e-2])]
     sigma_w: Vec<f64>,
@@ -44,33 +57,27 @@ pub(crate) struct GenerateArgs {
 
 pub(crate) fn run(a: GenerateArgs) -> CmdResult {
     let t = Instant::now();
+    let n_or = |default: usize| a.n.unwrap_or(default);
+    let preset = |gw: datagen::truth::GridWorld, n_ref: usize| match a.world {
+        World::Scaled => gw.at_constant_density(n_or(n_ref), n_ref),
+        World::Fixed => datagen::truth::GridWorld {
+            n: n_or(n_ref),
+            ..gw
+        },
+    };
     let (source, default_name) = match a.graph.as_str() {
-        "grid1000" => {
-            let mut g = datagen::truth::GridWorld::grid1000();
-            g.n = a.n.unwrap_or(1000);
-            (
-                datagen::GraphSource::Preset(g),
-                if a.n.is_none() {
-                    "Grid1000".to_string()
-                } else {
-                    format!("Grid{}", a.n.unwrap_or(1000))
-                },
-            )
-        }
-        "manhattan" => {
-            let n = a.n.unwrap_or(3500);
-            (
-                datagen::GraphSource::Preset(datagen::truth::GridWorld::manhattan(n)),
-                format!("M{n}"),
-            )
-        }
-        "city" => {
-            let n = a.n.unwrap_or(10000);
-            (
-                datagen::GraphSource::Preset(datagen::truth::GridWorld::city(n)),
-                format!("city{n}"),
-            )
-        }
+        "grid1000" | "grid" => (
+            datagen::GraphSource::Preset(preset(datagen::truth::GridWorld::grid1000(), 1000)),
+            format!("Grid{}", n_or(1000)),
+        ),
+        "manhattan" => (
+            datagen::GraphSource::Preset(preset(datagen::truth::GridWorld::manhattan(3500), 3500)),
+            format!("M{}", n_or(3500)),
+        ),
+        "city" => (
+            datagen::GraphSource::Preset(preset(datagen::truth::GridWorld::city(10000), 10000)),
+            format!("city{}", n_or(10000)),
+        ),
         file => {
             let p = PathBuf::from(file);
             if !p.is_file() {
