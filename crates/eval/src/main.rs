@@ -12,6 +12,7 @@ mod info;
 mod init;
 mod plots;
 mod report;
+mod scaling;
 mod solve;
 mod stats;
 mod table1;
@@ -49,6 +50,9 @@ enum Command {
     Generate(generate::GenerateArgs),
     /// Compact speed table: median solve time per solver and dataset over repeated runs.
     Bench(bench::BenchArgs),
+    /// How solvers scale with the map: time, memory and RPE-L on constant-density cities of 10^3 to
+    /// 10^6 poses, with a log-log plot and fitted slopes.
+    Scaling(scaling::ScalingArgs),
     /// Cayley-map relaxations: tightness vs noise (rotation and pose averaging, trajectories; paper
     /// Figs. 2, 5, 6, 9), certification of published subgraphs against PUDQ-RTR, and SDP timing.
     CayleyStudy(cayley_study::CayleyStudyArgs),
@@ -81,6 +85,7 @@ fn main() -> ExitCode {
         Command::Table1(a) => table1_cmd::run(a),
         Command::Generate(a) => generate::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Scaling(a) => scaling::run(a),
         Command::CayleyStudy(a) => cayley_study::run(a),
     };
     match result {

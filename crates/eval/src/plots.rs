@@ -482,3 +482,38 @@ pub fn study_chart(
         line_chart(&area, title, xlabel, ylabel, &series, log_x, log_y)
     })
 }
+
+/// `scaling.{svg,png}`: wall time and peak memory against the number of poses, log-log, one line per
+/// solver (its fitted slope in the legend).
+pub fn scaling_chart(
+    out: &Path,
+    time: Vec<(String, Vec<(f64, f64)>)>,
+    memory: Vec<(String, Vec<(f64, f64)>)>,
+) -> Res<Vec<PathBuf>> {
+    let to_series = |v: Vec<(String, Vec<(f64, f64)>)>| -> Vec<Series> {
+        v.into_iter()
+            .enumerate()
+            .filter(|(_, (_, p))| !p.is_empty())
+            .map(|(k, (name, points))| Series {
+                name,
+                points,
+                color: COLORS[k % COLORS.len()],
+                errors: Vec::new(),
+            })
+            .collect()
+    };
+    let (t, m) = (to_series(time), to_series(memory));
+    both!(&out.join("scaling"), (1300, 520), |area| {
+        let (l, r) = area.split_horizontally(650);
+        line_chart(
+            &l,
+            "Whole-process time",
+            "poses N",
+            "seconds",
+            &t,
+            true,
+            true,
+        )
+        .and_then(|_| line_chart(&r, "Peak memory", "poses N", "MiB", &m, true, true))
+    })
+}

@@ -549,6 +549,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         "init_time_s": init_s,
         "information": information.name(),
         "preconditioner": a.preconditioner.name(),
+        "factorizations": result.factorizations,
     });
     Ok((result.poses, summary))
 }

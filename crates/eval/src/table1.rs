@@ -225,18 +225,7 @@ pub fn load_rows(path: &Path) -> Result<Vec<Row>, String> {
     if !path.exists() {
         return Ok(Vec::new());
     }
-    let mut rdr = csv::ReaderBuilder::new()
-        .flexible(true)
-        .from_path(path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut rows = Vec::new();
-    let mut bad = 0;
-    for rec in rdr.deserialize::<Row>() {
-        match rec {
-            Ok(r) => rows.push(r),
-            Err(_) => bad += 1,
-        }
-    }
+    let (rows, bad) = read_csv::<Row>(path)?;
     if bad > 0 {
         eprintln!(
             "warning: {}: dropped {bad} incomplete row(s) left by an interrupted run",
@@ -278,8 +267,31 @@ fn dedup_rows(rows: Vec<Row>) -> Vec<Row> {
     out
 }
 
+/// The records of a CSV with a header, and how many were malformed (skipped).
+pub(crate) fn read_csv<T: serde::de::DeserializeOwned>(
+    path: &Path,
+) -> Result<(Vec<T>, usize), String> {
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_path(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let (mut rows, mut bad) = (Vec::new(), 0);
+    for rec in rdr.deserialize::<T>() {
+        match rec {
+            Ok(r) => rows.push(r),
+            Err(_) => bad += 1,
+        }
+    }
+    Ok((rows, bad))
+}
+
 /// Writes all rows (with header) atomically.
 pub fn write_rows(path: &Path, rows: &[Row]) -> Result<(), String> {
+    write_csv(path, rows)
+}
+
+/// Writes records (with header) atomically: a temporary file of this process, then a rename.
+pub(crate) fn write_csv<T: Serialize>(path: &Path, rows: &[T]) -> Result<(), String> {
     let tmp = path.with_extension(format!("csv.{}.tmp", std::process::id()));
     {
         let mut w = csv::Writer::from_path(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
@@ -291,8 +303,8 @@ pub fn write_rows(path: &Path, rows: &[Row]) -> Result<(), String> {
     std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// Appends one row with a single write and an fsync (writing the header if the file is new).
-fn append_row(path: &Path, row: &Row) -> Result<(), String> {
+/// Appends one record with a single write and an fsync (writing the header if the file is new).
+pub(crate) fn append_row<T: Serialize>(path: &Path, row: &T) -> Result<(), String> {
     let new = !path.exists()
         || std::fs::metadata(path)
             .map(|m| m.len() == 0)
@@ -319,7 +331,7 @@ fn append_row(path: &Path, row: &Row) -> Result<(), String> {
 /// The running `pgo` binary for the child solves. On Linux `/proc/self/exe`, which stays the same
 /// program even when the file is rebuilt during a sweep (`current_exe` then names the new file, or
 /// fails once the old one is unlinked).
-fn self_exe() -> std::io::Result<PathBuf> {
+pub(crate) fn self_exe() -> std::io::Result<PathBuf> {
     let proc_exe = Path::new("/proc/self/exe");
     if proc_exe.exists() {
         return Ok(proc_exe.to_path_buf());
@@ -328,7 +340,7 @@ fn self_exe() -> std::io::Result<PathBuf> {
 }
 
 /// The signal that ended a child, if one did (the OOM killer's SIGKILL, a user's Ctrl-C).
-fn killed_by(status: &std::process::ExitStatus) -> Option<i32> {
+pub(crate) fn killed_by(status: &std::process::ExitStatus) -> Option<i32> {
     #[cfg(unix)]
     {
         std::os::unix::process::ExitStatusExt::signal(status)

@@ -240,7 +240,8 @@ impl Problem<'_> {
                     .log();
                 0.5 * r.dot(&(o * r))
             })
-            .sum()
+            .sum::<rtr::CompensatedSum>()
+            .value()
     }
 }
 
@@ -303,12 +304,12 @@ pub fn solve(
         values.clear();
         g.iter_mut().for_each(|v| *v = 0.0);
         diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
-        let mut f = 0.0;
+        let mut f = rtr::CompensatedSum::default();
         for (k, e) in graph.edges.iter().enumerate() {
             let o = &problem.omega[k];
             let (r, ja, jb) = edge_jacobians(&e.measurement, &x[e.i], &x[e.j]);
             let w = o * r;
-            f += 0.5 * r.dot(&w);
+            f.add(0.5 * r.dot(&w));
             let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
             if let Some(a) = fi {
                 let gi = ja.transpose() * w;
@@ -332,7 +333,7 @@ pub fn solve(
             }
         }
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
-        (f, gn)
+        (f.value(), gn)
     };
     let grad_tol = if settings.scale_tolerances {
         let reference = settings.scale_reference.poses(graph, init)?;

@@ -3,6 +3,15 @@
 //! The sparsity pattern (and faer's symbolic factorization with its fill-reducing ordering) is built
 //! once from the block pairs; each numeric factorization then only refills values, as faer intends
 //! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
+//!
+//! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree on the scalar
+//! pattern, or METIS's nested dissection (`NodeND`, built from source by `metis-sys`) of the block
+//! graph (one node per block row, one edge per off-diagonal block), expanded to the scalar rows with
+//! each block's rows together. Pose graphs are near-planar, where nested dissection's fill grows
+//! like `N log N` and its flops like `N^1.5`; measured on the constant-density city with 3x3 blocks
+//! (refactorization, one thread): 10^4 poses AMD 21 ms / ND 62 ms, 3e4 AMD 352 / ND 156 ms, 10^5
+//! 1.9 s / 0.75 s, 3e5 6.9 s / 2.5 s. [`Ordering::Auto`] (the default) takes AMD below
+//! [`ND_MIN_BLOCKS`] blocks and nested dissection from there.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
@@ -63,10 +72,27 @@ impl<const B: usize> BlockValues<B> {
     }
 }
 
+/// The fill-reducing ordering of a [`BlockPattern`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Ordering {
+    /// AMD below [`ND_MIN_BLOCKS`] blocks, nested dissection from there (default).
+    #[default]
+    Auto,
+    /// METIS nested dissection of the block graph.
+    NestedDissection,
+    /// faer's approximate minimum degree of the scalar pattern.
+    Amd,
+}
+
+/// The size (in blocks) from which [`Ordering::Auto`] takes nested dissection: the measured
+/// crossover lies between 10^4 and 3e4 poses.
+pub const ND_MIN_BLOCKS: usize = 20_000;
+
 /// Builder of a [`BlockPattern`].
 pub struct BlockPatternBuilder<const B: usize> {
     nblocks: usize,
     pairs: Vec<(usize, usize)>,
+    ordering: Ordering,
 }
 
 impl<const B: usize> BlockPatternBuilder<B> {
@@ -75,7 +101,14 @@ impl<const B: usize> BlockPatternBuilder<B> {
         BlockPatternBuilder {
             nblocks,
             pairs: (0..nblocks).map(|b| (b, b)).collect(),
+            ordering: Ordering::default(),
         }
+    }
+
+    /// Chooses the fill-reducing ordering (default: nested dissection).
+    pub fn ordering(mut self, ordering: Ordering) -> Self {
+        self.ordering = ordering;
+        self
     }
 
     /// Adds an off-diagonal block `(a, b)`, `a != b`; returns its slot and whether it is stored
@@ -100,12 +133,37 @@ impl<const B: usize> BlockPatternBuilder<B> {
         }
         let (symbolic, argsort) =
             SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))?;
-        let llt = factorize_symbolic_cholesky(
-            symbolic.as_ref(),
-            Side::Lower,
-            Default::default(),
-            Default::default(),
-        )
+        let nd = match self.ordering {
+            Ordering::Auto => self.nblocks >= ND_MIN_BLOCKS,
+            Ordering::NestedDissection => true,
+            Ordering::Amd => false,
+        };
+        let llt = if nd {
+            let block_perm = metis_nd_of_pairs(self.nblocks, &self.pairs)?;
+            // Expand the block permutation to scalar rows, and invert it.
+            let fwd: Vec<usize> = block_perm
+                .iter()
+                .flat_map(|&b| (0..B).map(move |r| b * B + r))
+                .collect();
+            let mut inv = vec![0usize; n];
+            for (k, &p) in fwd.iter().enumerate() {
+                inv[p] = k;
+            }
+            let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
+            factorize_symbolic_cholesky(
+                symbolic.as_ref(),
+                Side::Lower,
+                faer::sparse::linalg::cholesky::SymmetricOrdering::Custom(perm),
+                Default::default(),
+            )
+        } else {
+            factorize_symbolic_cholesky(
+                symbolic.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Default::default(),
+            )
+        }
         .map_err(|e| format!("{e:?}"))?;
         Ok(BlockPattern {
             nblocks: self.nblocks,
@@ -117,7 +175,100 @@ impl<const B: usize> BlockPatternBuilder<B> {
     }
 }
 
+/// The block graph (CSR, no self loops, no repeated neighbours) of a pattern's block pairs.
+fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usize>) {
+    let mut deg = vec![0usize; nblocks + 1];
+    for &(a, b) in pairs {
+        if a != b {
+            deg[a + 1] += 1;
+            deg[b + 1] += 1;
+        }
+    }
+    for k in 0..nblocks {
+        deg[k + 1] += deg[k];
+    }
+    let mut fill = deg.clone();
+    let mut adj = vec![0usize; deg[nblocks]];
+    for &(a, b) in pairs {
+        if a != b {
+            adj[fill[a]] = b;
+            fill[a] += 1;
+            adj[fill[b]] = a;
+            fill[b] += 1;
+        }
+    }
+    // Sort and deduplicate each list (parallel edges), compacting in place.
+    let mut xadj = vec![0usize; nblocks + 1];
+    let mut w = 0;
+    for k in 0..nblocks {
+        let (s, e) = (deg[k], deg[k + 1]);
+        adj[s..e].sort_unstable();
+        let mut last = usize::MAX;
+        for r in s..e {
+            if adj[r] != last {
+                last = adj[r];
+                adj[w] = last;
+                w += 1;
+            }
+        }
+        xadj[k + 1] = w;
+    }
+    adj.truncate(w);
+    (xadj, adj)
+}
+
+/// METIS nested dissection of the block graph of `pairs` (`perm[k]` = the block eliminated k-th).
+fn metis_nd_of_pairs(nblocks: usize, pairs: &[(usize, usize)]) -> Result<Vec<usize>, String> {
+    if nblocks <= 2 {
+        return Ok((0..nblocks).collect());
+    }
+    let (xadj, adj) = block_graph(nblocks, pairs);
+    metis_nd(nblocks, &xadj, &adj)
+}
+
+/// METIS nested dissection (`METIS_NodeND`) of a CSR graph.
+fn metis_nd(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, String> {
+    let to_idx = |v: usize| {
+        metis_sys::idx_t::try_from(v).map_err(|_| format!("graph too large for METIS ({v})"))
+    };
+    let mut nvtxs = to_idx(n)?;
+    let mut x: Vec<metis_sys::idx_t> = xadj.iter().map(|&v| to_idx(v)).collect::<Result<_, _>>()?;
+    let mut a: Vec<metis_sys::idx_t> = adj.iter().map(|&v| to_idx(v)).collect::<Result<_, _>>()?;
+    if a.is_empty() {
+        return Ok((0..n).collect());
+    }
+    let mut perm = vec![0 as metis_sys::idx_t; n];
+    let mut iperm = vec![0 as metis_sys::idx_t; n];
+    let mut options = [0 as metis_sys::idx_t; metis_sys::METIS_NOPTIONS as usize];
+    // SAFETY: METIS_SetDefaultOptions fills the options array of the documented length.
+    unsafe { metis_sys::METIS_SetDefaultOptions(options.as_mut_ptr()) };
+    options[metis_sys::moptions_et_METIS_OPTION_NUMBERING as usize] = 0;
+    // SAFETY: the CSR arrays are consistent (xadj has n + 1 entries ending at adj.len(), entries
+    // are in range, no self loops), perm and iperm have n entries, and vwgt may be null.
+    let status = unsafe {
+        metis_sys::METIS_NodeND(
+            &mut nvtxs,
+            x.as_mut_ptr(),
+            a.as_mut_ptr(),
+            std::ptr::null_mut(),
+            options.as_mut_ptr(),
+            perm.as_mut_ptr(),
+            iperm.as_mut_ptr(),
+        )
+    };
+    if status != metis_sys::rstatus_et_METIS_OK {
+        return Err(format!("METIS_NodeND failed (status {status})"));
+    }
+    // METIS's manual: row k of the permuted matrix is row perm[k] of the original.
+    Ok(perm.iter().map(|&v| v as usize).collect())
+}
+
 impl<const B: usize> BlockPattern<B> {
+    /// Number of entries of the Cholesky factor (the fill of the ordering).
+    pub fn factor_nnz(&self) -> usize {
+        self.llt.len_val()
+    }
+
     /// Dimension of the matrix.
     pub fn dim(&self) -> usize {
         self.nblocks * B

@@ -80,6 +80,10 @@ impl Preconditioner {
     }
 }
 
+/// The most tCG steps a subproblem may take with a lagged factor before the next point gets a fresh
+/// factorization (see `PudqPgo::build_cholesky`).
+pub const LAG_MAX_INNER: usize = 2;
+
 /// Settings of PUDQ-RTR: the trust-region parameters (paper defaults) and the modelling choices.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PgoSettings {
@@ -152,6 +156,13 @@ pub struct PudqPgo {
     jacobi: Vec<Matrix3<f64>>,
     /// Number of times the Cholesky factorization failed and Jacobi was used instead.
     pub cholesky_failures: usize,
+    /// Numeric factorizations done.
+    pub factorizations: usize,
+    /// Whether the last subproblem ended inside the trust region within
+    /// [`LAG_MAX_INNER`] tCG steps (the iterates have settled).
+    settled: bool,
+    /// Whether the factor is of the current point's Gauss-Newton matrix.
+    factor_current: bool,
 }
 
 impl PudqPgo {
@@ -203,6 +214,9 @@ impl PudqPgo {
             factor: None,
             jacobi: Vec::new(),
             cholesky_failures: 0,
+            factorizations: 0,
+            settled: false,
+            factor_current: false,
         })
     }
 
@@ -268,16 +282,17 @@ impl rtr::Problem for PudqPgo {
                 let r = e.z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log();
                 0.5 * r.dot(&(e.omega * r))
             })
-            .sum()
+            .sum::<rtr::CompensatedSum>()
+            .value()
     }
 
     fn linearize(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> f64 {
         grad.iter_mut().for_each(|g| *g = 0.0);
-        let mut f = 0.0;
+        let mut f = rtr::CompensatedSum::default();
         for (k, e) in self.edges.iter().enumerate() {
             let (r, ja, jb) = Self::edge_linearization(e, x);
             let w = e.omega * r;
-            f += 0.5 * r.dot(&w);
+            f.add(0.5 * r.dot(&w));
             // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
             add3(grad, self.tangent_index(e.i), &(ja.transpose() * w));
             add3(grad, self.tangent_index(e.j), &(jb.transpose() * w));
@@ -285,7 +300,21 @@ impl rtr::Problem for PudqPgo {
             self.jac_i[k] = ja;
             self.jac_j[k] = jb;
         }
-        f
+        self.factor_current = false;
+        f.value()
+    }
+
+    fn subproblem_solved(&mut self, stop: rtr::TcgStop, inner: usize) {
+        self.settled = !stop.on_boundary() && inner <= LAG_MAX_INNER;
+    }
+
+    fn step_rejected(&mut self) {
+        // A lagged factor may be why the step failed (near the solution the model decrease is close
+        // to the cost's rounding, and an inexact step does not resolve it): factor this point.
+        if self.preconditioner == Preconditioner::Cholesky && !self.factor_current {
+            self.settled = false;
+            self.build_cholesky();
+        }
     }
 
     fn prepare_model(&mut self) {
@@ -364,7 +393,17 @@ impl PudqPgo {
             .collect();
     }
 
+    /// The factorization is lagged once the iterates settle: while the last subproblem ended inside
+    /// the trust region within [`LAG_MAX_INNER`] tCG steps (with an exact factor tCG ends after its
+    /// first step), the factor of an earlier point stays the preconditioner (still symmetric
+    /// positive definite, only less exact); otherwise the Gauss-Newton matrix of the current point is
+    /// factored. Far from the solution steps end on the trust-region boundary, measured in the
+    /// preconditioner's norm, and a stale factor there distorts the region (measured: 84 instead of
+    /// 24 iterations on city10000_5), so the lag is used only near convergence.
     fn build_cholesky(&mut self) {
+        if self.settled && self.factor.as_ref().is_some_and(|f| f.is_valid()) {
+            return;
+        }
         let (Some(pattern), Some(values)) = (&self.pattern, &mut self.values) else {
             return;
         };
@@ -389,6 +428,8 @@ impl PudqPgo {
             Some(f) => pattern.refactor(values, f),
             None => pattern.factor(values).map(|f| self.factor = Some(f)),
         };
+        self.factorizations += 1;
+        self.factor_current = true;
         if result.is_err() {
             self.cholesky_failures += 1;
             self.build_jacobi();
@@ -411,6 +452,8 @@ pub struct PgoResult {
     pub report: rtr::Report<Vec<Pudq>>,
     /// Outer iterations at which the Cholesky preconditioner failed and Jacobi was used.
     pub cholesky_failures: usize,
+    /// Numeric factorizations of the Gauss-Newton matrix (the preconditioner is lagged).
+    pub factorizations: usize,
     /// Seconds spent building the problem (information conversion, sparsity pattern, symbolic
     /// factorization) before the first iteration.
     pub setup_time_s: f64,
@@ -467,6 +510,7 @@ pub fn solve(
         poses,
         report,
         cholesky_failures: problem.cholesky_failures,
+        factorizations: problem.factorizations,
         setup_time_s,
         time_s: start.elapsed().as_secs_f64(),
     })

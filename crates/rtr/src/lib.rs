@@ -40,6 +40,14 @@ pub trait Problem {
     /// factorization. Default: nothing.
     fn prepare_model(&mut self) {}
 
+    /// Told how each trust-region subproblem ended (tCG's stop reason and its iterations), e.g. to
+    /// decide whether a preconditioner from an earlier point is still good. Default: nothing.
+    fn subproblem_solved(&mut self, _stop: TcgStop, _inner_iterations: usize) {}
+
+    /// Told that the last step was rejected; the next subproblem is at the same point (e.g. to
+    /// replace a preconditioner from an earlier point by this point's). Default: nothing.
+    fn step_rejected(&mut self) {}
+
     /// `out = H v`, the (approximate) Hessian at the last linearized point applied to `v`.
     fn hess_vec(&self, v: &[f64], out: &mut [f64]);
 
@@ -292,6 +300,9 @@ pub enum StopReason {
     Interrupted,
     /// The cost or gradient at the current point is not finite.
     NonFinite,
+    /// The radius fell below `1e-12 delta0` through rejected steps: no step changes the cost by
+    /// more than its rounding (the gradient's floor lies above `grad_tol`).
+    Stalled,
 }
 
 impl StopReason {
@@ -304,6 +315,7 @@ impl StopReason {
             StopReason::TimeLimit => "time_limit",
             StopReason::Interrupted => "interrupted",
             StopReason::NonFinite => "non_finite",
+            StopReason::Stalled => "stalled",
         }
     }
 }
@@ -373,6 +385,46 @@ pub struct Report<P> {
     pub history: Vec<IterInfo>,
     /// Wall time in seconds.
     pub time_s: f64,
+}
+
+/// Neumaier's compensated summation: the error of a sum of many terms stays at the rounding of the
+/// result (`eps |sum|`) instead of growing with their number. Costs of large graphs need it: the
+/// acceptance ratio compares cost differences at the level of the predicted decrease, and plain
+/// summation of 2e5 edge terms is off by ~1e-8 on a cost of 1.5e5, more than that decrease near
+/// the solution.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CompensatedSum {
+    sum: f64,
+    c: f64,
+}
+
+impl CompensatedSum {
+    /// Adds a term.
+    #[inline]
+    pub fn add(&mut self, x: f64) {
+        let t = self.sum + x;
+        if self.sum.abs() >= x.abs() {
+            self.c += (self.sum - t) + x;
+        } else {
+            self.c += (x - t) + self.sum;
+        }
+        self.sum = t;
+    }
+
+    /// The sum.
+    pub fn value(&self) -> f64 {
+        self.sum + self.c
+    }
+}
+
+impl std::iter::Sum<f64> for CompensatedSum {
+    fn sum<I: Iterator<Item = f64>>(iter: I) -> Self {
+        let mut s = CompensatedSum::default();
+        for x in iter {
+            s.add(x);
+        }
+        s
+    }
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -559,6 +611,7 @@ pub fn solve<P: Problem>(
             model_ready = true;
         }
         let (tcg_stop, inner) = tcg.solve(problem, &grad, radius, settings, max_inner);
+        problem.subproblem_solved(tcg_stop, inner);
         total_inner += inner;
         let x_prop = problem.retract(&x, &tcg.eta);
         let f_prop = problem.cost(&x_prop);
@@ -580,6 +633,12 @@ pub fn solve<P: Problem>(
         // eq. 18: accept when the model agrees. Then f decreases (Lemma 4) up to the rounding guard
         // `reg` in rho, which lets converged iterates move by rounding-level amounts (as manopt).
         let accepted = rho > settings.rho_prime && model_decrease > 0.0;
+        if !accepted {
+            problem.step_rejected();
+            if radius < 1e-12 * settings.delta0 * radius_factor {
+                stop = Some(StopReason::Stalled);
+            }
+        }
         if accepted {
             let f_old = f;
             x = x_prop;
