@@ -139,7 +139,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
             Ordering::Amd => false,
         };
         let llt = if nd {
-            let block_perm = metis_nd_of_pairs(self.nblocks, &self.pairs)?;
+            let block_perm = cached_nd(self.nblocks, &self.pairs)?;
             // Expand the block permutation to scalar rows, and invert it.
             let fwd: Vec<usize> = block_perm
                 .iter()
@@ -215,6 +215,29 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
     }
     adj.truncate(w);
     (xadj, adj)
+}
+
+/// [`metis_nd_of_pairs`], remembered for the last block graph ordered in this process: the chordal
+/// initialization (2x2 blocks) and the solver (3x3 blocks) order the same graph of free vertices,
+/// and METIS takes 7 s of it at 10^6 poses.
+fn cached_nd(nblocks: usize, pairs: &[(usize, usize)]) -> Result<Vec<usize>, String> {
+    use std::hash::{Hash, Hasher};
+    static LAST: std::sync::Mutex<Option<(u64, usize, Vec<usize>)>> = std::sync::Mutex::new(None);
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    pairs.hash(&mut h);
+    let key = h.finish();
+    if let Ok(last) = LAST.lock()
+        && let Some((k, n, perm)) = last.as_ref()
+        && *k == key
+        && *n == nblocks
+    {
+        return Ok(perm.clone());
+    }
+    let perm = metis_nd_of_pairs(nblocks, pairs)?;
+    if let Ok(mut last) = LAST.lock() {
+        *last = Some((key, nblocks, perm.clone()));
+    }
+    Ok(perm)
 }
 
 /// METIS nested dissection of the block graph of `pairs` (`perm[k]` = the block eliminated k-th).
