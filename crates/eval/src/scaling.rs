@@ -382,7 +382,7 @@ mod tests {
     fn slope_of_a_power_law() {
         let pts: Vec<(f64, f64)> = [1e3, 1e4, 1e5, 1e6]
             .iter()
-            .map(|&n| (n, 3e-6 * n.powf(1.25)))
+            .map(|&n: &f64| (n, 3e-6 * n.powf(1.25)))
             .collect();
         assert!((loglog_slope(&pts).unwrap() - 1.25).abs() < 1e-12);
         assert_eq!(loglog_slope(&pts[..1]), None);

@@ -336,7 +336,7 @@ pub fn solve(
         (f.value(), gn)
     };
     let grad_tol = if settings.scale_tolerances {
-        let reference = settings.scale_reference.poses(graph, init)?;
+        let reference = settings.scale_reference.poses(graph, init);
         graph
             .data_scale(problem.cost(&reference))
             .grad_tol(settings.grad_tol)

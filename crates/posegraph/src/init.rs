@@ -49,16 +49,20 @@ pub enum ScaleReference {
 }
 
 impl ScaleReference {
-    /// The reference poses for a solve of `graph` from `start`.
+    /// The reference poses for a solve of `graph` from `start` (the start itself when the chordal
+    /// initialization cannot be computed, e.g. its system is numerically singular).
     pub fn poses<'a>(
         &self,
         graph: &PoseGraph,
         start: &'a [Pose2],
-    ) -> Result<std::borrow::Cow<'a, [Pose2]>, GraphError> {
-        Ok(match self {
+    ) -> std::borrow::Cow<'a, [Pose2]> {
+        match self {
+            ScaleReference::Chordal => match chordal_initialization(graph) {
+                Ok(p) => std::borrow::Cow::Owned(p),
+                Err(_) => std::borrow::Cow::Borrowed(start),
+            },
             ScaleReference::Start => std::borrow::Cow::Borrowed(start),
-            ScaleReference::Chordal => std::borrow::Cow::Owned(chordal_initialization(graph)?),
-        })
+        }
     }
 }
 

@@ -500,7 +500,7 @@ pub fn solve(
     let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let mut rs = settings.rtr.clone();
     if settings.scale_tolerances && rs.data_scale.is_none() {
-        let reference = settings.scale_reference.poses(graph, init)?;
+        let reference = settings.scale_reference.poses(graph, init);
         let pudqs: Vec<Pudq> = reference.iter().map(Pudq::from_pose).collect();
         rs.data_scale = Some(graph.data_scale(rtr::Problem::cost(&mut problem, &pudqs)));
     }
