@@ -3,7 +3,8 @@
 //! 3.2e-4) is generated on first use, and each solver runs as a child process, one at a time (the
 //! timings are single-threaded and uncontended): whole-process wall time, the solver's own
 //! initialization / setup / solve split, iterations, stop, peak resident memory (the child's
-//! `ru_maxrss` from `wait4`) and RPE-L against the truth. `chordal` is the chordal initialization
+//! `ru_maxrss` from `wait4`; maps are generated in a child too, so no child inherits a large
+//! high-water mark from this process) and RPE-L against the truth. `chordal` is the chordal initialization
 //! alone (`pgo init`). Rows go to `scaling.csv` one at a time, fsynced, and a re-run skips the rows
 //! of the same code version (failed rows are re-run); `scaling.{svg,png}` plots time and memory
 //! against N on log-log axes with each solver's fitted slope (least squares from N = 1e4 up).
@@ -166,6 +167,7 @@ fn run_measured(mut cmd: Command, timeout: f64) -> std::io::Result<Measured> {
 /// The map of `n` poses (generated on first use): (noisy trial, truth, edges).
 fn ensure_map(
     a: &ScalingArgs,
+    exe: &std::path::Path,
     n: usize,
 ) -> Result<(PathBuf, PathBuf, usize), Box<dyn std::error::Error>> {
     let dir = a.data_dir.join(format!("city{n}-s{}", a.seed));
@@ -173,18 +175,27 @@ fn ensure_map(
     let trial = dir.join(format!("{name}_1.g2o"));
     let truth = dir.join(format!("{name}_ground_truth.g2o"));
     if !(trial.is_file() && truth.is_file()) {
+        // Generated in a child so this process stays small: a child's `ru_maxrss` starts from the
+        // high-water mark of the memory image it replaced at exec, i.e. this process's.
         println!("generating {} ...", trial.display());
-        datagen::generate(&datagen::GenerateSpec {
-            source: datagen::GraphSource::Preset(datagen::truth::GridWorld::city_scaled(n)),
-            name,
-            sigma_w: vec![a.sigma_w],
-            trials: 1,
-            only_trial: None,
-            seed: a.seed,
-            scale: datagen::WishartScale::PerDof,
-            model: datagen::NoiseModel::Euclidean,
-            out: dir,
-        })?;
+        let out = Command::new(exe)
+            .args(["generate", "--graph", "city", "--world", "scaled", "--trials", "1"])
+            .arg("--n")
+            .arg(n.to_string())
+            .arg("--sigma-w")
+            .arg(a.sigma_w.to_string())
+            .arg("--seed")
+            .arg(a.seed.to_string())
+            .arg("--name")
+            .arg(&name)
+            .arg("--out")
+            .arg(&dir)
+            .stdin(Stdio::null())
+            .output()?;
+        if !out.status.success() {
+            let err = String::from_utf8_lossy(&out.stderr);
+            return Err(format!("generating {}: {}", dir.display(), err.trim()).into());
+        }
     }
     let m = std::fs::read_to_string(trial.with_file_name("manifest.json"))
         .ok()
@@ -252,7 +263,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                 skipped += 1;
                 continue;
             }
-            let (trial, truth, m) = ensure_map(&a, n)?;
+            let (trial, truth, m) = ensure_map(&a, &exe, n)?;
             let mut row = ScalingRow {
                 n,
                 m,

@@ -679,8 +679,8 @@ impl Certification {
     }
 }
 
-/// Line search along the lifted eigenvector: the first step (halving from 1) that decreases the cost
-/// and leaves a gradient above the tolerance (so the next trust-region run does not stop at once).
+/// The escape from a saddle at rank `r` of the real staircase: the minimum eigenvector lifted into a
+/// new row, then [`escape_along`].
 fn escape(
     data: &SyncData,
     form: Formulation,
@@ -690,7 +690,6 @@ fn escape(
     grad_tol: f64,
     precon: Option<&SpdFactor>,
 ) -> Option<Vec<f64>> {
-    use rtr::Problem;
     if !cert.lambda_min.is_finite() || cert.lambda_min >= 0.0 {
         return None;
     }
@@ -708,12 +707,25 @@ fn escape(
         }
     }
     debug_assert_eq!(dir.len(), ncols * (r + 1));
-    let f0 = p.cost(&y_plus);
+    escape_along(&mut p, &y_plus, &dir, grad_tol)
+}
+
+/// SE-Sync's escape line search (Algorithm 3), for any of the staircases: from `y_plus` (the
+/// critical point lifted by a zero row) along `dir` (the minimum eigenvector in the new row), the
+/// first step, halving from 1, that lowers the cost and leaves a gradient above `grad_tol` (so the
+/// next trust-region run does not stop at once).
+pub(crate) fn escape_along<P: rtr::Problem<Point = Vec<f64>>>(
+    p: &mut P,
+    y_plus: &Vec<f64>,
+    dir: &[f64],
+    grad_tol: f64,
+) -> Option<Vec<f64>> {
+    let f0 = p.cost(y_plus);
     let mut grad = vec![0.0; y_plus.len()];
     let mut alpha = 1.0;
     while alpha > 1e-10 {
         let step: Vec<f64> = dir.iter().map(|d| alpha * d).collect();
-        let cand = p.retract(&y_plus, &step);
+        let cand = p.retract(y_plus, &step);
         let f = p.linearize(&cand, &mut grad);
         let gnorm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
         if f < f0 && gnorm > grad_tol {

@@ -82,8 +82,8 @@ fn round_solution(y: &[f64], r: usize, n: usize) -> Vec<Matrix2<f64>> {
         .collect()
 }
 
-/// Line search along the lifted eigenvector (as SE-Sync's escape): the first step, halving from 1,
-/// that decreases `F` and leaves a gradient above the tolerance.
+/// The escape from a saddle at complex rank `r`: the minimum eigenvector as a new row, then SE-Sync's
+/// line search ([`crate::escape_along`]).
 fn escape(
     data: &SyncData,
     y: &[f64],
@@ -92,7 +92,6 @@ fn escape(
     grad_tol: f64,
     precon: Option<&posegraph::sparse::SpdFactor>,
 ) -> Option<Vec<f64>> {
-    use rtr::Problem;
     let y_plus = add_row(y, r);
     let mut p = ComplexProblem::new(data, r + 1, precon);
     let mut dir = vec![0.0; y_plus.len()];
@@ -100,20 +99,7 @@ fn escape(
         dir[2 * (i * (r + 1) + r)] = eigvec[2 * i];
         dir[2 * (i * (r + 1) + r) + 1] = eigvec[2 * i + 1];
     }
-    let f0 = p.cost(&y_plus);
-    let mut grad = vec![0.0; y_plus.len()];
-    let mut alpha = 1.0;
-    while alpha > 1e-10 {
-        let step: Vec<f64> = dir.iter().map(|d| alpha * d).collect();
-        let cand = p.retract(&y_plus, &step);
-        let f = p.linearize(&cand, &mut grad);
-        let gnorm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-        if f < f0 && gnorm > grad_tol {
-            return Some(cand);
-        }
-        alpha *= 0.5;
-    }
-    None
+    crate::escape_along(&mut p, &y_plus, &dir, grad_tol)
 }
 
 /// Runs the complex staircase from the chordal initialization (ranks `R0..=settings.rmax`; the
