@@ -1,0 +1,51 @@
+//! Large maps: a constant-density city of 10^5 poses (`PGO_BENCH_LARGE_N` overrides the size; CI
+//! does not run benchmarks). The Gauss-Newton factorization of PUDQ-RTR at the chordal estimate
+//! (the symbolic analysis, whose METIS ordering the process caches after the first sample, and one
+//! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use pudq_pgo::{InformationModel, PgoSettings, Preconditioner, PudqPgo};
+use rtr::Problem;
+use std::hint::black_box;
+
+fn large(c: &mut Criterion) {
+    let n: usize = std::env::var("PGO_BENCH_LARGE_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(100_000);
+    let truth = datagen::truth::GridWorld::city_scaled(n).generate(&mut datagen::rng(7));
+    let opts = datagen::NoiseOptions {
+        sigma_w: 3.2e-4,
+        scale: datagen::WishartScale::PerDof,
+        model: datagen::NoiseModel::Euclidean,
+    };
+    let g = datagen::noisy_trial(&truth, &opts, &mut datagen::rng(8)).expect("representable noise");
+    let init = posegraph::chordal_initialization(&g).unwrap();
+    let x: Vec<pudq::Pudq> = init.iter().map(pudq::Pudq::from_pose).collect();
+    let mut group = c.benchmark_group(format!("large/city{n}"));
+    group.sample_size(10);
+    group.bench_function("symbolic analysis (pattern, ordering; METIS cached after the first sample)", |b| {
+        b.iter(|| PudqPgo::new(black_box(&g), InformationModel::Se2, Preconditioner::Cholesky).unwrap())
+    });
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Cholesky).unwrap();
+    let mut grad = vec![0.0; p.tangent_len()];
+    p.linearize(&x, &mut grad);
+    group.bench_function("linearization + numeric factorization of the Gauss-Newton matrix", |b| {
+        b.iter(|| {
+            // A fresh linearization makes the factor stale, so prepare_model refactors.
+            p.linearize(black_box(&x), &mut grad);
+            p.prepare_model()
+        })
+    });
+    let s = PgoSettings {
+        scale_reference: posegraph::ScaleReference::Start,
+        ..Default::default()
+    };
+    group.bench_function("pudq-rtr solve from chordal", |b| {
+        b.iter(|| pudq_pgo::solve(&g, black_box(&init), &s, &mut rtr::Silent).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, large);
+criterion_main!(benches);
