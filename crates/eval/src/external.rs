@@ -182,36 +182,11 @@ fn run_shell(
 ) -> Result<(std::process::ExitStatus, String, String), String> {
     let mut c = Command::new("sh");
     c.arg("-c").arg(cmd).current_dir(dir);
-    c.stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    #[cfg(unix)]
-    std::os::unix::process::CommandExt::process_group(&mut c, 0);
-    let mut child = c
-        .spawn()
-        .map_err(|e| format!("cannot start `sh -c {cmd}`: {e}"))?;
-    // Drain the pipes on their own threads so that a chatty solver cannot block on a full pipe.
-    let drain = |r: Option<Box<dyn Read + Send>>| {
-        std::thread::spawn(move || {
-            let mut s = Vec::new();
-            if let Some(mut r) = r {
-                let _ = r.read_to_end(&mut s);
-            }
-            String::from_utf8_lossy(&s).into_owned()
-        })
-    };
-    let out = drain(
-        child
-            .stdout
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
-    let err = drain(
-        child
-            .stderr
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
+    let Captured {
+        mut child,
+        out,
+        err,
+    } = Captured::spawn(&mut c).map_err(|e| format!("cannot start `sh -c {cmd}`: {e}"))?;
     let start = Instant::now();
     let status = loop {
         match child.try_wait() {
@@ -233,6 +208,41 @@ fn run_shell(
         out.join().unwrap_or_default(),
         err.join().unwrap_or_default(),
     ))
+}
+
+/// A child leading its own process group (so [`kill_group`] reaches everything it started), its
+/// stdin closed, and its stdout and stderr drained on their own threads so that a chatty child
+/// cannot block on a full pipe.
+pub(crate) struct Captured {
+    pub child: std::process::Child,
+    /// Everything the child writes to stdout, once it has closed it.
+    pub out: std::thread::JoinHandle<String>,
+    /// Everything the child writes to stderr, once it has closed it.
+    pub err: std::thread::JoinHandle<String>,
+}
+
+impl Captured {
+    /// Spawns `cmd` with piped stdout and stderr in a new process group.
+    pub fn spawn(cmd: &mut Command) -> std::io::Result<Self> {
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        #[cfg(unix)]
+        std::os::unix::process::CommandExt::process_group(cmd, 0);
+        let mut child = cmd.spawn()?;
+        fn drain<R: Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<String> {
+            std::thread::spawn(move || {
+                let mut s = Vec::new();
+                if let Some(mut r) = r {
+                    let _ = r.read_to_end(&mut s);
+                }
+                String::from_utf8_lossy(&s).into_owned()
+            })
+        }
+        let out = drain(child.stdout.take());
+        let err = drain(child.stderr.take());
+        Ok(Self { child, out, err })
+    }
 }
 
 /// Kills a child's whole process group (the child leads it), or the child alone elsewhere.

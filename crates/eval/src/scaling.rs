@@ -16,7 +16,6 @@ use crate::{CmdResult, plots};
 use clap::Args;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
-use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -96,34 +95,12 @@ struct Measured {
 
 /// Runs `cmd`, reaping it with `wait4` for its own resource usage; kills it after `timeout`.
 fn run_measured(mut cmd: Command, timeout: f64) -> std::io::Result<Measured> {
-    cmd.stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .stdin(Stdio::null());
-    #[cfg(unix)]
-    std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
     let start = Instant::now();
-    let mut child = cmd.spawn()?;
-    let drain = |r: Option<Box<dyn Read + Send>>| {
-        std::thread::spawn(move || {
-            let mut s = Vec::new();
-            if let Some(mut r) = r {
-                let _ = r.read_to_end(&mut s);
-            }
-            String::from_utf8_lossy(&s).into_owned()
-        })
-    };
-    let out = drain(
-        child
-            .stdout
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
-    let err = drain(
-        child
-            .stderr
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
+    let crate::external::Captured {
+        mut child,
+        out,
+        err,
+    } = crate::external::Captured::spawn(&mut cmd)?;
     let mut timed_out = false;
     #[cfg(unix)]
     let (status, maxrss) = {
@@ -179,7 +156,9 @@ fn ensure_map(
         // high-water mark of the memory image it replaced at exec, i.e. this process's.
         println!("generating {} ...", trial.display());
         let out = Command::new(exe)
-            .args(["generate", "--graph", "city", "--world", "scaled", "--trials", "1"])
+            .args([
+                "generate", "--graph", "city", "--world", "scaled", "--trials", "1",
+            ])
             .arg("--n")
             .arg(n.to_string())
             .arg("--sigma-w")

@@ -1126,3 +1126,71 @@ fn gtsam_columns_reach_the_lm_se2_minimum() {
     // From LAGO, GTSAM stalls in a worse minimum on the noisiest trial (as measured in issue 16).
     assert!(cost("5", "external:gtsam-lm:lago") > cost("5", "lm-se2") * 1.01);
 }
+
+#[test]
+fn scaling_measures_each_solver_and_resumes() {
+    let (dd, out) = (tmp("scaling-data"), tmp("scaling-out"));
+    let (dd, out) = (dd.to_str().unwrap(), out.to_str().unwrap());
+    let args = [
+        "scaling",
+        "--sizes",
+        "300,600",
+        "--solvers",
+        "chordal,pudq-rtr,sesync",
+        "--data-dir",
+        dd,
+        "--out",
+        out,
+    ];
+    let j = summary(&pgo(&args));
+    assert_eq!(j["rows_run"], 6);
+    let path = std::path::Path::new(out).join("scaling.csv");
+    let mut rdr = csv::Reader::from_path(&path).unwrap();
+    let head = rdr.headers().unwrap().clone();
+    let col =
+        |r: &csv::StringRecord, k: &str| r[head.iter().position(|h| h == k).unwrap()].to_string();
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 6);
+    for r in &rows {
+        assert_eq!(col(r, "status"), "ok", "{r:?}");
+        assert!(col(r, "m").parse::<usize>().unwrap() > col(r, "n").parse::<usize>().unwrap());
+        let rss: f64 = col(r, "peak_rss_mib").parse().unwrap();
+        // The child's own peak, not this harness's: a 600-pose solve needs well under 200 MiB.
+        assert!(rss > 0.0 && rss < 200.0, "{r:?}");
+        if col(r, "solver") != "chordal" {
+            let rpe: f64 = col(r, "rpe_l").parse().unwrap();
+            assert!(rpe.is_finite() && rpe > 0.0, "{r:?}");
+        }
+    }
+    for f in ["scaling.svg", "scaling.png"] {
+        assert!(std::path::Path::new(out).join(f).is_file());
+    }
+    // A re-run of the same code version keeps every row.
+    let again = summary(&pgo(&args));
+    assert_eq!(
+        (again["rows_run"].clone(), again["rows_skipped"].clone()),
+        (0.into(), 6.into())
+    );
+    // A run that times out is recorded, and the larger sizes of that solver are skipped.
+    let out2 = tmp("scaling-timeout");
+    let out2 = out2.to_str().unwrap();
+    let j = summary(&pgo(&[
+        "scaling",
+        "--sizes",
+        "300,600",
+        "--solvers",
+        "pudq-rtr",
+        "--data-dir",
+        dd,
+        "--out",
+        out2,
+        "--timeout",
+        "0",
+    ]));
+    assert_eq!(j["rows_run"], 1);
+    let text = std::fs::read_to_string(std::path::Path::new(out2).join("scaling.csv")).unwrap();
+    assert!(
+        text.contains(",timeout,") && text.contains("skipped: timed out at N = 300"),
+        "{text}"
+    );
+}

@@ -80,51 +80,62 @@ fn matrix_free_products_match_dense_construction() {
     assert!((sdp::svec(&s).iter().map(|v| v * v).sum::<f64>() - s.norm_squared()).abs() < 1e-9);
 }
 
+/// At a random point of `p`'s manifold and along random tangent directions `u`, `v`: the gradient
+/// and `<v, Hess v>` against central differences through the retraction (second order, so the
+/// second difference is the Riemannian Hessian's quadratic form), and the Hessian's symmetry.
+/// Returns `(u, v)` for further checks.
+fn check_derivatives<P: Problem<Point = Vec<f64>>>(
+    p: &mut P,
+    project: impl Fn(&P, &[f64], &mut [f64]),
+    seed: u64,
+    label: &str,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut random =
+        |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+    let raw = random(p.tangent_len());
+    let y = p.retract(&raw, &vec![0.0; raw.len()]);
+    let mut gr = vec![0.0; y.len()];
+    let f0 = p.linearize(&y, &mut gr);
+    let (mut u, mut v) = (random(y.len()), random(y.len()));
+    project(p, &y, &mut u);
+    project(p, &y, &mut v);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let at = |p: &mut P, s: f64| {
+        let step: Vec<f64> = v.iter().map(|c| c * s).collect();
+        let z = p.retract(&y, &step);
+        p.cost(&z)
+    };
+    let h = 1e-6;
+    let fd = (at(p, h) - at(p, -h)) / (2.0 * h);
+    let an = dot(&gr, &v);
+    assert!(
+        (fd - an).abs() < 1e-5 * f0.abs().max(1.0),
+        "{label}: grad {fd} vs {an}"
+    );
+    let fd2 = (at(p, 1e-4) - 2.0 * f0 + at(p, -1e-4)) / 1e-8;
+    let (mut hu, mut hv) = (vec![0.0; u.len()], vec![0.0; v.len()]);
+    p.hess_vec(&v, &mut hv);
+    p.hess_vec(&u, &mut hu);
+    let an2 = dot(&hv, &v);
+    assert!(
+        (fd2 - an2).abs() < 1e-3 * an2.abs().max(1.0),
+        "{label}: hess {fd2} vs {an2}"
+    );
+    assert!(
+        (dot(&hu, &v) - dot(&hv, &u)).abs() < 1e-9 * dot(&hu, &v).abs().max(1.0),
+        "{label}: Hessian not symmetric"
+    );
+    (u, v)
+}
+
 #[test]
 fn stiefel_gradient_and_hessian_match_finite_differences() {
     let g = random_graph(10, 8, 0.2, 3);
     let data = SyncData::new(&g).unwrap();
     for form in [Formulation::Simplified, Formulation::Explicit] {
-        let r = 4;
-        let mut p = StiefelProblem::new(&data, form, r, None);
-        let mut rng = StdRng::seed_from_u64(4);
-        let raw: Vec<f64> = (0..p.tangent_len())
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        let y = p.retract(&raw, &vec![0.0; raw.len()]);
-        let mut gr = vec![0.0; y.len()];
-        let f0 = p.linearize(&y, &mut gr);
-        let mut v: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
-        p.project(&y, &mut v);
-        let h = 1e-6;
-        let at = |p: &mut StiefelProblem, s: f64| {
-            let step: Vec<f64> = v.iter().map(|c| c * s).collect();
-            let z = p.retract(&y, &step);
-            p.cost(&z)
-        };
-        let fd = (at(&mut p, h) - at(&mut p, -h)) / (2.0 * h);
-        let an: f64 = gr.iter().zip(&v).map(|(a, b)| a * b).sum();
-        assert!(
-            (fd - an).abs() < 1e-5 * f0.abs().max(1.0),
-            "{form:?} grad {fd} vs {an}"
-        );
-        // Second derivative along the (second-order) polar retraction equals <v, Hess v>.
-        let fd2 = (at(&mut p, 1e-4) - 2.0 * f0 + at(&mut p, -1e-4)) / 1e-8;
-        let mut hv = vec![0.0; v.len()];
-        p.hess_vec(&v, &mut hv);
-        let an2: f64 = hv.iter().zip(&v).map(|(a, b)| a * b).sum();
-        assert!(
-            (fd2 - an2).abs() < 1e-3 * an2.abs().max(1.0),
-            "{form:?} hess {fd2} vs {an2}"
-        );
-        // The Hessian is symmetric on the tangent space.
-        let mut u: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
-        p.project(&y, &mut u);
-        let mut hu = vec![0.0; u.len()];
-        p.hess_vec(&u, &mut hu);
-        let a: f64 = hu.iter().zip(&v).map(|(x, y)| x * y).sum();
-        let b: f64 = hv.iter().zip(&u).map(|(x, y)| x * y).sum();
-        assert!((a - b).abs() < 1e-9 * a.abs().max(1.0));
+        let mut p = StiefelProblem::new(&data, form, 4, None);
+        check_derivatives(&mut p, StiefelProblem::project, 4, &format!("{form:?}"));
     }
 }
 
@@ -405,52 +416,18 @@ fn complex_objective_equals_the_real_one_through_the_embedding() {
 
 #[test]
 fn complex_gradient_and_hessian_match_finite_differences() {
+    use complex::problem::{ComplexProblem, preconditioner};
     let g = random_graph(10, 8, 0.2, 3);
     let data = SyncData::new(&g).unwrap();
-    let r = 3;
-    let precon = complex::problem::preconditioner(&data).unwrap();
-    let mut p = complex::problem::ComplexProblem::new(&data, r, Some(&precon));
-    let mut rng = StdRng::seed_from_u64(4);
-    let raw: Vec<f64> = (0..p.tangent_len())
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let y = p.retract(&raw, &vec![0.0; raw.len()]);
-    let mut gr = vec![0.0; y.len()];
-    let f0 = p.linearize(&y, &mut gr);
-    let mut v: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
-    p.project(&y, &mut v);
-    let at = |p: &mut complex::problem::ComplexProblem, s: f64| {
-        let step: Vec<f64> = v.iter().map(|c| c * s).collect();
-        let z = p.retract(&y, &step);
-        p.cost(&z)
-    };
-    let h = 1e-6;
-    let fd = (at(&mut p, h) - at(&mut p, -h)) / (2.0 * h);
-    let an: f64 = gr.iter().zip(&v).map(|(a, b)| a * b).sum();
-    assert!(
-        (fd - an).abs() < 1e-5 * f0.abs().max(1.0),
-        "grad {fd} vs {an}"
-    );
-    // Normalization is a second-order retraction on spheres: the second difference is <v, Hess v>.
-    let fd2 = (at(&mut p, 1e-4) - 2.0 * f0 + at(&mut p, -1e-4)) / 1e-8;
-    let mut hv = vec![0.0; v.len()];
-    p.hess_vec(&v, &mut hv);
-    let an2: f64 = hv.iter().zip(&v).map(|(a, b)| a * b).sum();
-    assert!(
-        (fd2 - an2).abs() < 1e-3 * an2.abs().max(1.0),
-        "hess {fd2} vs {an2}"
-    );
-    // Tangent and symmetric; the preconditioner is symmetric positive definite on the tangent space.
-    let mut u: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
-    p.project(&y, &mut u);
-    let mut hu = vec![0.0; u.len()];
-    p.hess_vec(&u, &mut hu);
+    let precon = preconditioner(&data).unwrap();
+    let mut p = ComplexProblem::new(&data, 3, Some(&precon));
+    // Normalization is a second-order retraction on spheres.
+    let (u, v) = check_derivatives(&mut p, ComplexProblem::project, 4, "complex");
+    // The preconditioner is symmetric positive definite on the tangent space.
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    assert!((dot(&hu, &v) - dot(&hv, &u)).abs() < 1e-9 * dot(&hu, &v).abs().max(1.0));
-    let mut pu = vec![0.0; u.len()];
+    let (mut pu, mut pv) = (vec![0.0; u.len()], vec![0.0; v.len()]);
     p.precondition(&u, &mut pu);
-    assert!(dot(&pu, &u) > 0.0);
-    let mut pv = vec![0.0; v.len()];
     p.precondition(&v, &mut pv);
+    assert!(dot(&pu, &u) > 0.0);
     assert!((dot(&pu, &v) - dot(&pv, &u)).abs() < 1e-9 * dot(&pu, &v).abs().max(1e-12));
 }
