@@ -24,19 +24,32 @@ fn large(c: &mut Criterion) {
     let x: Vec<pudq::Pudq> = init.iter().map(pudq::Pudq::from_pose).collect();
     let mut group = c.benchmark_group(format!("large/city{n}"));
     group.sample_size(10);
-    group.bench_function("symbolic analysis (pattern, ordering; METIS cached after the first sample)", |b| {
-        b.iter(|| PudqPgo::new(black_box(&g), InformationModel::Se2, Preconditioner::Cholesky).unwrap())
-    });
+    group.bench_function(
+        "symbolic analysis (pattern, ordering; METIS cached after the first sample)",
+        |b| {
+            b.iter(|| {
+                PudqPgo::new(
+                    black_box(&g),
+                    InformationModel::Se2,
+                    Preconditioner::Cholesky,
+                )
+                .unwrap()
+            })
+        },
+    );
     let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Cholesky).unwrap();
     let mut grad = vec![0.0; p.tangent_len()];
     p.linearize(&x, &mut grad);
-    group.bench_function("linearization + numeric factorization of the Gauss-Newton matrix", |b| {
-        b.iter(|| {
-            // A fresh linearization makes the factor stale, so prepare_model refactors.
-            p.linearize(black_box(&x), &mut grad);
-            p.prepare_model()
-        })
-    });
+    group.bench_function(
+        "linearization + numeric factorization of the Gauss-Newton matrix",
+        |b| {
+            b.iter(|| {
+                // A fresh linearization makes the factor stale, so prepare_model refactors.
+                p.linearize(black_box(&x), &mut grad);
+                p.prepare_model()
+            })
+        },
+    );
     let s = PgoSettings {
         scale_reference: posegraph::ScaleReference::Start,
         ..Default::default()

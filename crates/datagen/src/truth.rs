@@ -189,10 +189,10 @@ impl GridWorld {
             Some(target) => {
                 let mut pairs = 0usize;
                 let mut g: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-                for j in 0..self.n {
+                for (j, pose) in poses.iter().enumerate().take(self.n) {
                     near_pairs(&g, j, &mut near);
                     pairs += near.len();
-                    g.entry(key(&poses[j])).or_default().push(j);
+                    g.entry(key(pose)).or_default().push(j);
                 }
                 (target * self.n as f64 / pairs.max(1) as f64).min(1.0)
             }
