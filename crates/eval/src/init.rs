@@ -22,10 +22,14 @@ pub(crate) struct InitArgs {
     /// Output g2o file with the initial poses.
     #[arg(long)]
     output: PathBuf,
+    /// Threads of the chordal initialization's sparse Cholesky (1: sequential).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     #[command(flatten)]
     read: ReadArgs,
 }
 pub(crate) fn run(a: InitArgs) -> CmdResult {
+    posegraph::sparse::set_threads(a.threads);
     let g = read(&a.input, &a.read, true)?;
     let t = Instant::now();
     let poses = posegraph::initialize(&g, a.method, a.seed)?;

@@ -45,6 +45,9 @@ pub(crate) struct ScalingArgs {
     /// same solver are then skipped as impractical).
     #[arg(long, default_value_t = 900.0)]
     timeout: f64,
+    /// Threads of each child's sparse Cholesky (`pgo solve --threads`); recorded per row.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Recompute rows already present.
     #[arg(long)]
     force: bool,
@@ -59,6 +62,9 @@ pub(crate) struct ScalingRow {
     pub m: usize,
     /// Solver (`chordal`: the initialization alone).
     pub solver: String,
+    /// Threads of the sparse Cholesky (absent in tables written before the option: 1).
+    #[serde(default = "one")]
+    pub threads: usize,
     /// Whole-process wall time (read, initialize, solve, write), seconds.
     pub wall_s: Option<f64>,
     /// The initialization's time as the solver reports it.
@@ -81,6 +87,10 @@ pub(crate) struct ScalingRow {
     pub status: String,
     /// Code version.
     pub code_version: String,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// A finished child: status, output, wall time and peak RSS (KiB).
@@ -226,7 +236,10 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
     let stands =
         |r: &ScalingRow| !a.force && r.code_version == version && !r.status.starts_with("failed");
     let before = rows.len();
-    rows.retain(|r| !(sizes.contains(&r.n) && a.solvers.contains(&r.solver)) || stands(r));
+    rows.retain(|r| {
+        !(sizes.contains(&r.n) && a.solvers.contains(&r.solver) && r.threads == a.threads)
+            || stands(r)
+    });
     if rows.len() != before {
         write_csv(&csv, &rows)?;
     }
@@ -235,7 +248,10 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
     for solver in &a.solvers {
         let mut impractical: Option<String> = None;
         for &n in &sizes {
-            if let Some(r) = rows.iter().find(|r| r.n == n && &r.solver == solver) {
+            if let Some(r) = rows
+                .iter()
+                .find(|r| r.n == n && &r.solver == solver && r.threads == a.threads)
+            {
                 if r.status == "timeout" {
                     impractical = Some(format!("skipped: timed out at N = {n}"));
                 }
@@ -247,6 +263,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                 n,
                 m,
                 solver: solver.clone(),
+                threads: a.threads,
                 wall_s: None,
                 init_s: None,
                 setup_s: None,
@@ -277,6 +294,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                         .arg("--output")
                         .arg(&out_file);
                 }
+                cmd.arg("--threads").arg(a.threads.to_string());
                 println!("N = {n}: {solver} ...");
                 let r = run_measured(cmd, a.timeout)?;
                 let _ = std::fs::remove_file(&out_file);
@@ -326,15 +344,26 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
             rows.push(row);
         }
     }
-    rows.sort_by(|x, y| (x.solver.as_str(), x.n).cmp(&(y.solver.as_str(), y.n)));
+    rows.sort_by(|x, y| {
+        (x.solver.as_str(), x.threads, x.n).cmp(&(y.solver.as_str(), y.threads, y.n))
+    });
     write_csv(&csv, &rows)?;
+    // One series per solver and thread count in the table (this run's and earlier ones').
+    let mut series: Vec<(String, usize)> =
+        rows.iter().map(|r| (r.solver.clone(), r.threads)).collect();
+    series.dedup();
     let mut slopes = serde_json::Map::new();
     let mut time_series = Vec::new();
     let mut mem_series = Vec::new();
-    for s in &a.solvers {
+    for (solver, threads) in &series {
+        let s = &if *threads == 1 {
+            solver.clone()
+        } else {
+            format!("{solver} ({threads} threads)")
+        };
         let ok: Vec<&ScalingRow> = rows
             .iter()
-            .filter(|r| &r.solver == s && r.status == "ok")
+            .filter(|r| &r.solver == solver && r.threads == *threads && r.status == "ok")
             .collect();
         let t: Vec<(f64, f64)> = ok
             .iter()

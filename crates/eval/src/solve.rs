@@ -22,7 +22,8 @@ pub(crate) struct SolveArgs {
     /// External solvers: do not run the registry's setup command (a sweep runs it once).
     #[arg(long)]
     skip_setup: bool,
-    /// External solvers: the value of `{threads}`.
+    /// Threads: built-in solvers, of the sparse Cholesky factorizations (faer's rayon parallelism;
+    /// 1 is sequential); external solvers, the value of `{threads}`.
     #[arg(long, default_value_t = 1)]
     threads: usize,
     /// Input pose graph (g2o / TORO).
@@ -402,6 +403,7 @@ type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::
 /// stop `non_finite`) is a failure: no estimate is written, the summary is still printed with
 /// `"status": "failed"`, and the exit status is non-zero.
 pub(crate) fn run(a: SolveArgs) -> CmdResult {
+    posegraph::sparse::set_threads(a.threads);
     let g = read(&a.input, &a.read, true)?;
     let (poses, mut summary) = match a.solver.as_str() {
         s if s.starts_with("external:") => solve_external(&a, &g)?,

@@ -1194,3 +1194,27 @@ fn scaling_measures_each_solver_and_resumes() {
         "{text}"
     );
 }
+
+#[test]
+fn threaded_factorizations_reach_the_sequential_estimate() {
+    let input = data("M3500_3");
+    for solver in ["pudq-rtr", "lm-se2", "sesync"] {
+        let cost = |threads: &str| {
+            let j = summary(&pgo(&[
+                "solve",
+                "--solver",
+                solver,
+                "--input",
+                &input,
+                "--threads",
+                threads,
+            ]));
+            j["cost"].as_f64().unwrap()
+        };
+        let (one, two) = (cost("1"), cost("2"));
+        assert!(
+            (one - two).abs() <= 1e-9 * one.abs(),
+            "{solver}: {one} vs {two}"
+        );
+    }
+}

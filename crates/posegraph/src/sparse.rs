@@ -19,6 +19,24 @@ use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par, Side};
 use nalgebra::SMatrix;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering as AtomicOrdering};
+
+/// Threads of the numeric factorizations and triangular solves made from now on (faer's rayon
+/// parallelism on its global pool); 1, the default, is sequential.
+static THREADS: AtomicUsize = AtomicUsize::new(1);
+
+/// Sets the threads of the factorizations made from now on (0 or 1: sequential).
+pub fn set_threads(n: usize) {
+    THREADS.store(n.max(1), AtomicOrdering::Relaxed);
+}
+
+/// The parallelism of a factorization made now.
+fn parallelism() -> Par {
+    match std::num::NonZeroUsize::new(THREADS.load(AtomicOrdering::Relaxed)) {
+        Some(n) if n.get() > 1 => Par::Rayon(n),
+        _ => Par::Seq,
+    }
+}
 
 /// Pattern of a symmetric matrix made of `B x B` blocks; only the lower triangle is stored.
 ///
@@ -346,7 +364,7 @@ impl<const B: usize> BlockPattern<B> {
                 m.as_ref(),
                 Side::Lower,
                 Default::default(),
-                Par::Seq,
+                f.par,
                 stack,
                 Default::default(),
             )
@@ -364,17 +382,21 @@ pub struct SpdFactor {
     numeric: Vec<f64>,
     scratch: MemBuffer,
     valid: bool,
+    /// Fixed at creation, so the scratch always fits.
+    par: Par,
 }
 
 impl SpdFactor {
     fn new(symbolic: Arc<SymbolicCholesky<usize>>) -> Self {
         let numeric = vec![0.0; symbolic.len_val()];
-        let req = symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default());
+        let par = parallelism();
+        let req = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
         SpdFactor {
             symbolic,
             numeric,
             scratch: MemBuffer::new(req),
             valid: false,
+            par,
         }
     }
 
@@ -397,11 +419,11 @@ impl SpdFactor {
         }
         let n = rhs.len() / ncols;
         let llt = LltRef::new(&self.symbolic, &self.numeric);
-        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq));
+        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(ncols, self.par));
         llt.solve_in_place_with_conj(
             Conj::No,
             MatMut::from_column_major_slice_mut(rhs, n, ncols),
-            Par::Seq,
+            self.par,
             MemStack::new(&mut buf),
         );
     }
