@@ -212,3 +212,55 @@ fn replicates_are_seeded_by_level_and_replicate_and_regenerate_alone() {
     );
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// Edges per pose and the mean length of the loop closures (`|i - j| > 1`) of a ground truth.
+fn density(g: &PoseGraph) -> (f64, f64) {
+    let loops: Vec<f64> = g
+        .edges
+        .iter()
+        .filter(|e| e.i.abs_diff(e.j) > 1)
+        .map(|e| {
+            let (a, b) = (&g.vertices[e.i].pose, &g.vertices[e.j].pose);
+            (a.x - b.x).hypot(a.y - b.y)
+        })
+        .collect();
+    (
+        g.num_edges() as f64 / g.num_vertices() as f64,
+        loops.iter().sum::<f64>() / loops.len().max(1) as f64,
+    )
+}
+
+#[test]
+fn scaled_presets_keep_the_published_density() {
+    type Preset = fn(usize) -> truth::GridWorld;
+    let presets: [(Preset, usize, &str); 3] = [
+        (truth::GridWorld::grid, 1000, "Grid1000_ground_truth"),
+        (truth::GridWorld::manhattan_scaled, 3500, "M3500_ground_truth"),
+        (truth::GridWorld::city_scaled, 10_000, "city10000_ground_truth"),
+    ];
+    for (preset, n_ref, file) in presets {
+        let (published_density, _) = density(&published(file));
+        let at_ref = preset(n_ref).generate(&mut rng(3));
+        let (_, ref_length) = density(&at_ref);
+        for n in [n_ref, 4 * n_ref] {
+            let g = preset(n).generate(&mut rng(3));
+            assert_eq!(g.num_vertices(), n);
+            let (d, length) = density(&g);
+            assert!(
+                (d / published_density - 1.0).abs() <= 0.10,
+                "{file} x{}: {d} edges per pose, published {published_density}",
+                n / n_ref
+            );
+            assert!(
+                (length / ref_length - 1.0).abs() <= 0.10,
+                "{file} x{}: loop closures {length} m long, {ref_length} m at n_ref",
+                n / n_ref
+            );
+        }
+    }
+    // At the reference size the scaled preset is the preset itself.
+    assert_eq!(
+        truth::GridWorld::city_scaled(10_000).generate(&mut rng(5)),
+        truth::GridWorld::city(10_000).generate(&mut rng(5))
+    );
+}
