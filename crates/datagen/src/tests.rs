@@ -235,8 +235,16 @@ fn scaled_presets_keep_the_published_density() {
     type Preset = fn(usize) -> truth::GridWorld;
     let presets: [(Preset, usize, &str); 3] = [
         (truth::GridWorld::grid, 1000, "Grid1000_ground_truth"),
-        (truth::GridWorld::manhattan_scaled, 3500, "M3500_ground_truth"),
-        (truth::GridWorld::city_scaled, 10_000, "city10000_ground_truth"),
+        (
+            truth::GridWorld::manhattan_scaled,
+            3500,
+            "M3500_ground_truth",
+        ),
+        (
+            truth::GridWorld::city_scaled,
+            10_000,
+            "city10000_ground_truth",
+        ),
     ];
     for (preset, n_ref, file) in presets {
         let (published_density, _) = density(&published(file));
