@@ -278,12 +278,22 @@ pub fn check_information(info: &Matrix3<f64>) -> Result<(), LineError> {
 
 /// Formats a float so that it parses back to the same bits: plain decimal for ordinary magnitudes,
 /// scientific notation otherwise (both are Rust's shortest round-trip representations).
-fn fmt_f64(x: f64) -> String {
-    let a = x.abs();
-    if a == 0.0 || (1e-4..1e15).contains(&a) {
-        format!("{x}")
-    } else {
-        format!("{x:e}")
+/// Displayed in place (no allocation per number: writing 10^6 poses formats 2.4e7 of them).
+fn fmt_f64(x: f64) -> RoundTrip {
+    RoundTrip(x)
+}
+
+/// See [`fmt_f64`].
+struct RoundTrip(f64);
+
+impl std::fmt::Display for RoundTrip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (x, a) = (self.0, self.0.abs());
+        if a == 0.0 || (1e-4..1e15).contains(&a) {
+            write!(f, "{x}")
+        } else {
+            write!(f, "{x:e}")
+        }
     }
 }
 
