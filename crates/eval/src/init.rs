@@ -31,6 +31,9 @@ pub(crate) struct InitArgs {
 pub(crate) fn run(a: InitArgs) -> CmdResult {
     posegraph::sparse::set_threads(a.threads);
     let g = read(&a.input, &a.read, true)?;
+    if a.method == InitMethod::File {
+        g.declared_poses(&a.input.display().to_string())?;
+    }
     let t = Instant::now();
     let poses = posegraph::initialize(&g, a.method, a.seed)?;
     let time_s = t.elapsed().as_secs_f64();

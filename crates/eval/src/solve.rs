@@ -405,6 +405,10 @@ type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::
 pub(crate) fn run(a: SolveArgs) -> CmdResult {
     posegraph::sparse::set_threads(a.threads);
     let g = read(&a.input, &a.read, true)?;
+    if a.init == InitMethod::File {
+        // An edge-only file holds no poses: say so naming the file, before any solver starts.
+        g.declared_poses(&a.input.display().to_string())?;
+    }
     let (poses, mut summary) = match a.solver.as_str() {
         s if s.starts_with("external:") => solve_external(&a, &g)?,
         "lm-se2" => solve_lm(&a, &g)?,

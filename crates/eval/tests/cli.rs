@@ -462,9 +462,26 @@ fn edge_only_files_load_and_solve() {
         assert_eq!(back["declared_vertices"].as_u64(), Some(4), "{s}");
     }
     // --init file has no poses to start from: a clear error, no output.
-    let out = pgo(&["solve", "--init", "file", "--input", &f]);
-    assert!(!out.status.success());
-    assert!(stderr(&out).contains("no VERTEX line"), "{}", stderr(&out));
+    for cmd in [
+        &["solve", "--init", "file", "--input", &f][..],
+        &[
+            "init",
+            "--method",
+            "file",
+            "--input",
+            &f,
+            "--output",
+            &tmp("edge_only_init.g2o").display().to_string(),
+        ],
+    ] {
+        let out = pgo(cmd);
+        assert!(!out.status.success());
+        let err = stderr(&out);
+        assert!(
+            err.contains("no VERTEX line") && err.contains(&format!("{f}:")),
+            "{err}"
+        );
+    }
 }
 
 /// Every case of issue 13 that used to panic or pass silently: each is a clear error with exit status
