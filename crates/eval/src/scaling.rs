@@ -183,7 +183,9 @@ fn ensure_map(
             .output()?;
         if !out.status.success() {
             let err = String::from_utf8_lossy(&out.stderr);
-            return Err(format!("generating {}: {}", dir.display(), err.trim()).into());
+            let err = err.trim();
+            let err = err.strip_prefix("error: ").unwrap_or(err);
+            return Err(format!("generating {}: {err}", dir.display()).into());
         }
     }
     let m = std::fs::read_to_string(trial.with_file_name("manifest.json"))
@@ -216,6 +218,9 @@ pub(crate) fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
 /// Runs `pgo scaling`.
 pub(crate) fn run(a: ScalingArgs) -> CmdResult {
     let start = Instant::now();
+    if let Some(n) = a.sizes.iter().find(|&&n| n < 2) {
+        return Err(format!("--sizes {n}: a pose graph needs at least 2 poses").into());
+    }
     for s in &a.solvers {
         if s != "chordal" {
             crate::solve::parse_solver(s)?;
