@@ -119,6 +119,21 @@ pub(crate) fn read(
             path.display()
         );
     }
+    if g.fixed.len() > 1 {
+        let ids: Vec<String> = g
+            .fixed
+            .iter()
+            .map(|&k| g.vertices[k].id.to_string())
+            .collect();
+        eprintln!(
+            "warning: {}: {} vertices are fixed (FIX {}); the solvers hold only the first, id {}, \
+             as the gauge and optimize the others",
+            path.display(),
+            ids.len(),
+            ids.join(" "),
+            ids[0]
+        );
+    }
     Ok(g)
 }
 

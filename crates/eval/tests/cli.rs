@@ -484,6 +484,30 @@ fn edge_only_files_load_and_solve() {
     }
 }
 
+/// Several FIX lines: the solvers hold only the first as the gauge, and say so rather than silently
+/// moving the others.
+#[test]
+fn several_fixed_vertices_are_a_warning() {
+    let f = write_tmp(
+        "two_fixed.g2o",
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 3 0 0\n\
+         EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\nFIX 0\nFIX 2\n",
+    );
+    let out = pgo(&[
+        "solve",
+        "--input",
+        &f,
+        "--output",
+        &tmp("two_fixed_out.g2o").display().to_string(),
+    ]);
+    assert!(out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("2 vertices are fixed (FIX 0 2)") && err.contains("id 0"),
+        "{err}"
+    );
+}
+
 /// Every case of issue 13 that used to panic or pass silently: each is a clear error with exit status
 /// 1 (clap's usage errors are 2), never a panic.
 #[test]
