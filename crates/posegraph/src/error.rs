@@ -2,12 +2,21 @@
 
 use thiserror::Error;
 
+/// The hint for a 3D tag (`VERTEX_SE3:QUAT`, `EDGE3`, ...): this reader is planar.
+fn three_d_hint(tag: &str) -> &'static str {
+    if tag.contains("SE3") || tag == "VERTEX3" || tag == "EDGE3" {
+        "; this is a 3D tag, and pgo-bench reads planar (2D) pose graphs only"
+    } else {
+        ""
+    }
+}
+
 /// What is wrong with one line of a g2o / TORO file.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum LineError {
     /// A tag this reader does not know (pass `skip_unknown` to skip such lines).
     /// Shown with escapes (`"\u{feff}VERTEX_SE2"`), so an invisible character is visible.
-    #[error("unknown tag {0:?} (supported: VERTEX_SE2, EDGE_SE2, VERTEX2, EDGE2, FIX)")]
+    #[error("unknown tag {0:?} (supported: VERTEX_SE2, EDGE_SE2, VERTEX2, EDGE2, FIX){hint}", hint = three_d_hint(.0))]
     UnknownTag(String),
     /// Fewer or more fields than the tag requires.
     #[error("{tag} needs {expected} fields after the tag, found {found}")]

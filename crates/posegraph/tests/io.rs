@@ -468,3 +468,11 @@ fn writing_leaves_no_temporary_file_behind() {
     assert_eq!(names, vec!["t.g2o".to_string()]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_3d_tag_says_the_reader_is_planar() {
+    let (_, kind) = line_error("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\n");
+    assert!(kind.to_string().contains("3D tag"), "{kind}");
+    let (_, kind) = line_error("VERTEX_XY 0 0 0\n");
+    assert!(!kind.to_string().contains("3D"), "{kind}");
+}
