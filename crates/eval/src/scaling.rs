@@ -136,7 +136,10 @@ fn run_measured(mut cmd: Command, timeout: f64) -> std::io::Result<Measured> {
                 crate::external::kill_group(&mut child);
                 timed_out = true;
             }
-            std::thread::sleep(Duration::from_millis(5));
+            // Poll at 2% of the elapsed time (0.1-5 ms), so short runs are timed closely.
+            let nap =
+                (start.elapsed() / 50).clamp(Duration::from_micros(100), Duration::from_millis(5));
+            std::thread::sleep(nap);
         }
     };
     #[cfg(not(unix))]
