@@ -20,13 +20,19 @@ fn register_font() {
     });
 }
 
-pub(crate) const COLORS: [RGBColor; 6] = [
+/// The ten "tab10" colours, so plots of up to ten series (e.g. `pgo scaling`'s solver x thread
+/// lines) never repeat one.
+pub(crate) const COLORS: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(255, 127, 14),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
 ];
 
 /// Draws `$body` (with `$area` bound to the root area) into `<stem>.svg` and `<stem>.png`; evaluates
