@@ -44,7 +44,10 @@ pub(crate) fn run(a: BenchArgs) -> CmdResult {
     for s in &a.solvers {
         crate::solve::parse_solver(s)?;
     }
-    let runs = a.runs.max(1);
+    if a.runs == 0 {
+        return Err("--runs must be at least 1".into());
+    }
+    let runs = a.runs;
     let mut cells = Vec::new();
     println!(
         "median of {runs} runs, seconds: whole process (read, initialize, solve, write), the solve as \

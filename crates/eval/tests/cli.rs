@@ -593,6 +593,11 @@ fn hostile_inputs_are_clear_errors() {
             vec!["eval", "--estimate", &one, "--truth", &gt],
             "shares 1 vertices",
         ),
+        (vec!["bench", "--runs", "0"], "--runs must be at least 1"),
+        (
+            vec!["scaling", "--sizes", "100,1", "--out", &gen_out],
+            "--sizes 1: a pose graph needs at least 2 poses",
+        ),
     ];
     for (args, msg) in cases {
         let out = pgo(&args);
