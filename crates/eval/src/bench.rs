@@ -36,17 +36,18 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 pub(crate) fn run(a: BenchArgs) -> CmdResult {
+    // Arguments first: the default data folder is generated on first use.
+    if a.runs == 0 {
+        return Err("--runs must be at least 1".into());
+    }
+    for s in &a.solvers {
+        crate::solve::parse_solver(s)?;
+    }
     let dir = match &a.data_dir {
         Some(d) => d.clone(),
         None => default_data_dir()?,
     };
     let exe = std::env::current_exe()?;
-    for s in &a.solvers {
-        crate::solve::parse_solver(s)?;
-    }
-    if a.runs == 0 {
-        return Err("--runs must be at least 1".into());
-    }
     let runs = a.runs;
     let mut cells = Vec::new();
     println!(
