@@ -166,9 +166,32 @@ fn data_dir() -> String {
         .to_string()
 }
 
+/// A CSV file read whole: its header and rows.
+struct Table {
+    header: csv::StringRecord,
+    rows: Vec<csv::StringRecord>,
+}
+
+impl Table {
+    fn read(path: &std::path::Path) -> Table {
+        let mut rdr =
+            csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let header = rdr.headers().unwrap().clone();
+        let rows = rdr.records().map(|r| r.unwrap()).collect();
+        Table { header, rows }
+    }
+
+    /// The index of the column named `name`.
+    fn col(&self, name: &str) -> usize {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    }
+}
+
 fn csv_rows(path: &std::path::Path) -> Vec<csv::StringRecord> {
-    let mut rdr = csv::Reader::from_path(path).unwrap();
-    rdr.records().map(|r| r.unwrap()).collect()
+    Table::read(path).rows
 }
 
 #[test]
@@ -340,15 +363,10 @@ fn cayley_study_parts_trajectory_and_subgraphs() {
     // Low-noise published subgraphs: certified, and PUDQ-RTR lands within 1% RPE of the optimum.
     assert_eq!(j["subgraphs"]["certified"].as_u64(), Some(4));
     let path = out.join("cayley_subgraphs.csv");
-    let header = csv::Reader::from_path(&path)
-        .unwrap()
-        .headers()
-        .unwrap()
-        .clone();
-    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-    let rows = csv_rows(&path);
+    let table = Table::read(&path);
+    let (col, rows) = (|name: &str| table.col(name), &table.rows);
     assert_eq!(rows.len(), 4);
-    for r in &rows {
+    for r in rows {
         let p: f64 = r[col("rpe_l_pudq")].parse().unwrap();
         let c: f64 = r[col("rpe_l_cayley")].parse().unwrap();
         assert!((p - c).abs() <= 0.01 * c, "{r:?}");
@@ -863,20 +881,18 @@ fn solvers_are_invariant_to_the_scale_of_the_information() {
 
 /// Canonical content of a table1.csv: every row without its timing and version columns, sorted.
 fn canonical_rows(path: &std::path::Path) -> Vec<Vec<String>> {
-    let mut rdr = csv::Reader::from_path(path).unwrap();
-    let header = rdr.headers().unwrap().clone();
-    let keep: Vec<usize> = header
+    let table = Table::read(path);
+    let keep: Vec<usize> = table
+        .header
         .iter()
         .enumerate()
         .filter(|(_, h)| !matches!(*h, "time_s" | "init_time_s" | "code_version"))
         .map(|(i, _)| i)
         .collect();
-    let mut rows: Vec<Vec<String>> = rdr
-        .records()
-        .map(|r| {
-            let r = r.unwrap();
-            keep.iter().map(|&i| r[i].to_string()).collect()
-        })
+    let mut rows: Vec<Vec<String>> = table
+        .rows
+        .iter()
+        .map(|r| keep.iter().map(|&i| r[i].to_string()).collect())
         .collect();
     rows.sort();
     rows
@@ -1004,13 +1020,11 @@ fn monte_carlo_sweeps_write_statistics() {
     assert!(base.join("results/k3/table1_stats.csv").is_file());
     let k1 = base.join("datasets/generated-k3/Grid1000_1.g2o");
     assert!(k1.is_file() && base.join("datasets/generated-k3/Grid1000_15.g2o").is_file());
-    let mut rdr = csv::Reader::from_path(base.join("results/k3/table1_stats.csv")).unwrap();
-    let header = rdr.headers().unwrap().clone();
-    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
-    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    let table = Table::read(&base.join("results/k3/table1_stats.csv"));
+    let (col, rows) = (|n: &str| table.col(n), &table.rows);
     // Two levels (1 and 5) x two solvers, three trials each.
     assert_eq!(rows.len(), 4);
-    for r in &rows {
+    for r in rows {
         assert_eq!(&r[col("n")], "3");
         let (lo, m, hi): (f64, f64, f64) = (
             r[col("rpe_l_ci_lo")].parse().unwrap(),
@@ -1087,15 +1101,12 @@ init = "odometry"
     ]));
     assert_eq!(j["rows_run"].as_u64(), Some(8));
     assert_eq!(j["failures"].as_u64(), Some(7));
-    let mut rdr = csv::Reader::from_path(base.join("out/table1.csv")).unwrap();
-    let header = rdr.headers().unwrap().clone();
-    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
-    let status: std::collections::HashMap<String, String> = rdr
-        .records()
-        .map(|r| {
-            let r = r.unwrap();
-            (r[col("solver")].to_string(), r[col("status")].to_string())
-        })
+    let table = Table::read(&base.join("out/table1.csv"));
+    let col = |n: &str| table.col(n);
+    let status: std::collections::HashMap<String, String> = table
+        .rows
+        .iter()
+        .map(|r| (r[col("solver")].to_string(), r[col("status")].to_string()))
         .collect();
     for (solver, reason) in [
         ("crash", "exited with status 3: boom"),
@@ -1152,10 +1163,8 @@ fn gtsam_columns_reach_the_lm_se2_minimum() {
         "lm-se2,external:gtsam-lm:chordal,external:gtsam-lm:lago",
     ]));
     assert_eq!(j["failures"].as_u64(), Some(0), "{j}");
-    let mut rdr = csv::Reader::from_path(base.join("table1.csv")).unwrap();
-    let header = rdr.headers().unwrap().clone();
-    let col = |n: &str| header.iter().position(|h| h == n).unwrap();
-    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    let table = Table::read(&base.join("table1.csv"));
+    let (col, rows) = (|n: &str| table.col(n), &table.rows);
     let cost = |trial: &str, solver: &str| -> f64 {
         rows.iter()
             .find(|r| &r[col("trial")] == trial && &r[col("solver")] == solver)
@@ -1191,13 +1200,11 @@ fn scaling_measures_each_solver_and_resumes() {
     let j = summary(&pgo(&args));
     assert_eq!(j["rows_run"], 6);
     let path = std::path::Path::new(out).join("scaling.csv");
-    let mut rdr = csv::Reader::from_path(&path).unwrap();
-    let head = rdr.headers().unwrap().clone();
-    let col =
-        |r: &csv::StringRecord, k: &str| r[head.iter().position(|h| h == k).unwrap()].to_string();
-    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    let table = Table::read(&path);
+    let col = |r: &csv::StringRecord, k: &str| r[table.col(k)].to_string();
+    let rows = &table.rows;
     assert_eq!(rows.len(), 6);
-    for r in &rows {
+    for r in rows {
         assert_eq!(col(r, "status"), "ok", "{r:?}");
         assert!(col(r, "m").parse::<usize>().unwrap() > col(r, "n").parse::<usize>().unwrap());
         let rss: f64 = col(r, "peak_rss_mib").parse().unwrap();
