@@ -10,7 +10,7 @@
 //! against N on log-log axes with each solver's fitted slope (least squares from N = 1e4 up).
 
 use crate::table1::{
-    FolderLock, append_row, code_version, killed_by, read_csv, self_exe, write_csv,
+    FolderLock, append_row, code_version, failure_status, read_csv, self_exe, write_csv,
 };
 use crate::{CmdResult, plots};
 use clap::Args;
@@ -332,12 +332,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                 } else if r.status.is_some_and(|s| s.success()) {
                     "ok".into()
                 } else {
-                    let last = r.stderr.lines().rev().find(|l| !l.trim().is_empty());
-                    match (r.status.as_ref().and_then(killed_by), last) {
-                        (Some(sig), _) => format!("failed: killed by signal {sig}"),
-                        (None, Some(l)) => format!("failed: {}", l.trim()),
-                        (None, None) => "failed: no output".into(),
-                    }
+                    failure_status(r.status.as_ref(), &r.stderr)
                 };
                 println!(
                     "  {} {:.3} s, {:.0} MiB, {}",

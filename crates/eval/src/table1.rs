@@ -503,17 +503,25 @@ fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
             };
         }
         _ => {
-            let err = String::from_utf8_lossy(&output.stderr);
-            let last = err.lines().rev().find(|l| !l.trim().is_empty());
-            row.status = match (last, killed_by(&output.status)) {
-                (_, Some(sig)) => format!("failed: killed by signal {sig}"),
-                (Some(l), None) => format!("failed: {}", l.trim()),
-                (None, None) => format!("failed: no output (exit status {})", output.status),
-            };
+            row.status = failure_status(
+                Some(&output.status),
+                &String::from_utf8_lossy(&output.stderr),
+            );
             row.stop = summary_stop(&stdout);
         }
     }
     row
+}
+
+/// The status of a row whose child failed: the signal that killed it, else its last stderr line.
+pub(crate) fn failure_status(status: Option<&std::process::ExitStatus>, stderr: &str) -> String {
+    let last = stderr.lines().rev().find(|l| !l.trim().is_empty());
+    match (last, status.and_then(killed_by), status) {
+        (_, Some(sig), _) => format!("failed: killed by signal {sig}"),
+        (Some(l), None, _) => format!("failed: {}", l.trim()),
+        (None, None, Some(st)) => format!("failed: no output (exit status {st})"),
+        (None, None, None) => "failed: no output".into(),
+    }
 }
 
 /// Options of a sweep.
