@@ -10,7 +10,8 @@
 //! against N on log-log axes with each solver's fitted slope (least squares from N = 1e4 up).
 
 use crate::table1::{
-    FolderLock, append_row, code_version, failure_status, read_csv, self_exe, write_csv,
+    FolderLock, append_row, code_version, failure_status, finite, last_json, read_csv, self_exe,
+    write_csv,
 };
 use crate::{CmdResult, plots};
 use clap::Args;
@@ -308,22 +309,18 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                 let _ = std::fs::remove_file(&out_file);
                 row.wall_s = Some(r.wall_s);
                 row.peak_rss_mib = r.maxrss_kib.map(|k| k / 1024.0);
-                let j: serde_json::Value = r
-                    .stdout
-                    .lines()
-                    .last()
-                    .and_then(|l| serde_json::from_str(l).ok())
-                    .unwrap_or(serde_json::Value::Null);
-                let f = |v: &serde_json::Value| v.as_f64().filter(|x| x.is_finite());
+                let j = last_json(&r.stdout).unwrap_or(serde_json::Value::Null);
                 if solver == "chordal" {
-                    row.init_s = f(&j["time_s"]);
+                    row.init_s = finite(&j["time_s"]);
                 } else {
-                    row.init_s = f(&j["init_time_s"]).or_else(|| f(&j["time_split"]["init"]));
-                    row.setup_s = f(&j["setup_time_s"]).or_else(|| f(&j["time_split"]["data"]));
-                    row.solve_s = f(&j["time_s"]);
+                    row.init_s =
+                        finite(&j["init_time_s"]).or_else(|| finite(&j["time_split"]["init"]));
+                    row.setup_s =
+                        finite(&j["setup_time_s"]).or_else(|| finite(&j["time_split"]["data"]));
+                    row.solve_s = finite(&j["time_s"]);
                     row.iterations = j["iterations"].as_u64();
                     row.factorizations = j["factorizations"].as_u64();
-                    row.rpe_l = f(&j["rpe_l"]);
+                    row.rpe_l = finite(&j["rpe_l"]);
                     row.stop = j["stop"].as_str().unwrap_or("").to_string();
                 }
                 row.status = if r.timed_out {

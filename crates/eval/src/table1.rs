@@ -354,15 +354,18 @@ pub(crate) fn killed_by(status: &std::process::ExitStatus) -> Option<i32> {
 
 /// The `stop` of a failed run's summary line, if it printed one.
 fn summary_stop(stdout: &str) -> String {
-    stdout
-        .lines()
-        .last()
-        .and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    last_json(stdout)
         .and_then(|j| j["stop"].as_str().map(str::to_string))
         .unwrap_or_default()
 }
 
-fn finite(v: &serde_json::Value) -> Option<f64> {
+/// The one-line JSON summary a `pgo` command prints last, if it parses.
+pub(crate) fn last_json(stdout: &str) -> Option<serde_json::Value> {
+    serde_json::from_str(stdout.lines().last()?).ok()
+}
+
+/// A JSON number that is finite.
+pub(crate) fn finite(v: &serde_json::Value) -> Option<f64> {
     v.as_f64().filter(|x| x.is_finite())
 }
 
@@ -475,10 +478,7 @@ fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
         }
     };
     let stdout = String::from_utf8_lossy(&output.stdout);
-    let summary: Option<serde_json::Value> = stdout
-        .lines()
-        .last()
-        .and_then(|l| serde_json::from_str(l).ok());
+    let summary = last_json(&stdout);
     match (output.status.success(), summary) {
         (true, Some(j)) => {
             row.rpe_l = finite(&j["rpe_l"]);
