@@ -542,7 +542,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
             result.cholesky_failures
         );
     }
-    let summary = json!({
+    let mut summary = json!({
         "solver": "pudq-rtr",
         "iterations": r.iterations,
         "inner_iterations": r.inner_iterations,
@@ -557,5 +557,9 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         "preconditioner": a.preconditioner.name(),
         "factorizations": result.factorizations,
     });
+    if let (Some((entries, flops)), Some(m)) = (result.factor_size, summary.as_object_mut()) {
+        m.insert("factor_entries".into(), entries.into());
+        m.insert("factor_flops".into(), flops.into());
+    }
     Ok((result.poses, summary))
 }

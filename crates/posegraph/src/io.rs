@@ -276,60 +276,80 @@ pub fn check_information(info: &Matrix3<f64>) -> Result<(), LineError> {
     Ok(())
 }
 
-/// Formats a float so that it parses back to the same bits: plain decimal for ordinary magnitudes,
-/// scientific notation otherwise (both are Rust's shortest round-trip representations).
-/// Displayed in place (no allocation per number: writing 10^6 poses formats 2.4e7 of them).
-fn fmt_f64(x: f64) -> RoundTrip {
-    RoundTrip(x)
+/// One g2o line at a time: numbers in their shortest round-trip form (ryu's: plain decimal for
+/// ordinary magnitudes, scientific notation otherwise), integers by itoa, into a reused buffer
+/// (writing 10^6 poses formats 2.4e7 numbers; `core::fmt` took 7% of a city10000 solve).
+struct LineWriter {
+    line: Vec<u8>,
+    floats: ryu::Buffer,
+    ints: itoa::Buffer,
 }
 
-/// See [`fmt_f64`].
-struct RoundTrip(f64);
-
-impl std::fmt::Display for RoundTrip {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let (x, a) = (self.0, self.0.abs());
-        if a == 0.0 || (1e-4..1e15).contains(&a) {
-            write!(f, "{x}")
-        } else {
-            write!(f, "{x:e}")
+impl LineWriter {
+    fn new() -> Self {
+        LineWriter {
+            line: Vec::with_capacity(256),
+            floats: ryu::Buffer::new(),
+            ints: itoa::Buffer::new(),
         }
+    }
+
+    fn tag(&mut self, tag: &str) -> &mut Self {
+        self.line.clear();
+        self.line.extend_from_slice(tag.as_bytes());
+        self
+    }
+
+    fn int(&mut self, v: i64) -> &mut Self {
+        self.line.push(b' ');
+        self.line.extend_from_slice(self.ints.format(v).as_bytes());
+        self
+    }
+
+    fn float(&mut self, x: f64) -> &mut Self {
+        self.line.push(b' ');
+        let s = self.floats.format(x);
+        // Integral values as integers ("1", not ryu's "1.0"), as the rest of the field writes them.
+        let s = s.strip_suffix(".0").unwrap_or(s);
+        self.line.extend_from_slice(s.as_bytes());
+        self
+    }
+
+    fn finish(&mut self, w: &mut impl Write) -> std::io::Result<()> {
+        self.line.push(b'\n');
+        w.write_all(&self.line)
     }
 }
 
 /// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids. Implied
 /// vertices (no pose) get no `VERTEX_SE2` line, so an edge-only file is written back edge-only.
 pub fn write_g2o_to(graph: &PoseGraph, mut w: impl Write) -> std::io::Result<()> {
+    let mut l = LineWriter::new();
     for v in graph.vertices.iter().filter(|v| v.declared) {
-        writeln!(
-            w,
-            "VERTEX_SE2 {} {} {} {}",
-            v.id,
-            fmt_f64(v.pose.x),
-            fmt_f64(v.pose.y),
-            fmt_f64(v.pose.theta)
-        )?;
+        let p = &v.pose;
+        l.tag("VERTEX_SE2")
+            .int(v.id)
+            .float(p.x)
+            .float(p.y)
+            .float(p.theta);
+        l.finish(&mut w)?;
     }
     for e in &graph.edges {
         let (z, m) = (&e.measurement, &e.information);
-        writeln!(
-            w,
-            "EDGE_SE2 {} {} {} {} {} {} {} {} {} {} {}",
-            graph.vertices[e.i].id,
-            graph.vertices[e.j].id,
-            fmt_f64(z.x),
-            fmt_f64(z.y),
-            fmt_f64(z.theta),
-            fmt_f64(m[(0, 0)]),
-            fmt_f64(m[(0, 1)]),
-            fmt_f64(m[(0, 2)]),
-            fmt_f64(m[(1, 1)]),
-            fmt_f64(m[(1, 2)]),
-            fmt_f64(m[(2, 2)])
-        )?;
+        l.tag("EDGE_SE2")
+            .int(graph.vertices[e.i].id)
+            .int(graph.vertices[e.j].id)
+            .float(z.x)
+            .float(z.y)
+            .float(z.theta);
+        for (r, c) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)] {
+            l.float(m[(r, c)]);
+        }
+        l.finish(&mut w)?;
     }
     for &f in &graph.fixed {
-        writeln!(w, "FIX {}", graph.vertices[f].id)?;
+        l.tag("FIX").int(graph.vertices[f].id);
+        l.finish(&mut w)?;
     }
     Ok(())
 }

@@ -310,6 +310,28 @@ impl<const B: usize> BlockPattern<B> {
         self.llt.len_val()
     }
 
+    /// Floating-point operations of one numeric factorization, `sum_j c_j^2` over the columns of
+    /// the factor (`c_j` its entries below the diagonal): the measure of an ordering's cost.
+    pub fn factor_flops(&self) -> f64 {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        let sq = |c: usize| (c * c) as f64;
+        match self.llt.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => {
+                s.col_ptr().windows(2).map(|w| sq(w[1] - w[0] - 1)).sum()
+            }
+            SymbolicCholeskyRaw::Supernodal(s) => {
+                let rows = s.col_ptr_for_row_idx();
+                (0..s.n_supernodes())
+                    .map(|k| {
+                        let (b, e) = (s.supernode_begin()[k], s.supernode_end()[k]);
+                        let below = rows[k + 1] - rows[k];
+                        (b..e).map(|j| sq(e - j - 1 + below)).sum::<f64>()
+                    })
+                    .sum()
+            }
+        }
+    }
+
     /// Dimension of the matrix.
     pub fn dim(&self) -> usize {
         self.nblocks * B

@@ -476,3 +476,42 @@ fn a_3d_tag_says_the_reader_is_planar() {
     let (_, kind) = line_error("VERTEX_XY 0 0 0\n");
     assert!(!kind.to_string().contains("3D"), "{kind}");
 }
+
+#[test]
+fn written_numbers_parse_back_to_the_same_bits() {
+    let values = [
+        0.0,
+        -0.0,
+        1.0,
+        -2.5,
+        0.1 + 0.2,
+        1e-5,
+        1e-300,
+        5e-324,
+        123456789.123456789,
+        1e15,
+        1e16,
+        -1.7976931348623157e308,
+    ];
+    let mut text = String::new();
+    for (k, pair) in values.chunks(2).enumerate() {
+        text += &format!("VERTEX_SE2 {k} {:e} {:e} 0.25\n", pair[0], pair[1]);
+        if k > 0 {
+            text += &format!("EDGE_SE2 {} {k} 1 0 0 1 0 0 1 0 1\n", k - 1);
+        }
+    }
+    let g = parse(&text).unwrap();
+    let mut out = Vec::new();
+    write_g2o_to(&g, &mut out).unwrap();
+    let back = parse(std::str::from_utf8(&out).unwrap()).unwrap();
+    let bits = |g: &posegraph::PoseGraph| -> Vec<u64> {
+        g.vertices
+            .iter()
+            .flat_map(|v| [v.pose.x.to_bits(), v.pose.y.to_bits()])
+            .collect()
+    };
+    assert_eq!(bits(&back), bits(&g));
+    assert_eq!(bits(&g), values.map(f64::to_bits).to_vec());
+    let s = String::from_utf8(out).unwrap();
+    assert!(s.starts_with("VERTEX_SE2 0 0 -0 0.25\n"), "{s}");
+}

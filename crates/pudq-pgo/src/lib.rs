@@ -436,6 +436,14 @@ impl PudqPgo {
         }
     }
 
+    /// Entries and flops ([`BlockPattern::factor_flops`]) of the Cholesky factor, when the
+    /// preconditioner has one.
+    pub fn factor_size(&self) -> Option<(usize, f64)> {
+        self.pattern
+            .as_ref()
+            .map(|p| (p.factor_nnz(), p.factor_flops()))
+    }
+
     /// The Gauss-Newton matrix assembled as a sparse (lower-triangular) matrix in the tangent basis,
     /// at the last linearized point; requires the Cholesky preconditioner's pattern.
     pub fn gauss_newton_matrix(&self) -> Option<faer::sparse::SparseColMat<usize, f64>> {
@@ -454,6 +462,9 @@ pub struct PgoResult {
     pub cholesky_failures: usize,
     /// Numeric factorizations of the Gauss-Newton matrix (the preconditioner is lagged).
     pub factorizations: usize,
+    /// Entries and flops of one factorization ([`PudqPgo::factor_size`]), with the Cholesky
+    /// preconditioner.
+    pub factor_size: Option<(usize, f64)>,
     /// Seconds spent building the problem (information conversion, sparsity pattern, symbolic
     /// factorization) before the first iteration.
     pub setup_time_s: f64,
@@ -511,6 +522,7 @@ pub fn solve(
         report,
         cholesky_failures: problem.cholesky_failures,
         factorizations: problem.factorizations,
+        factor_size: problem.factor_size(),
         setup_time_s,
         time_s: start.elapsed().as_secs_f64(),
     })

@@ -531,6 +531,10 @@ impl Tcg {
                 };
                 return (stop, j);
             }
+            if j == max_inner {
+                // The last step: its preconditioned residual would not be used.
+                break;
+            }
             problem.precondition(&self.r, &mut self.z);
             let z_r_old = z_r;
             z_r = dot(&self.z, &self.r);
