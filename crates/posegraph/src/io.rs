@@ -309,7 +309,7 @@ impl LineWriter {
     fn float(&mut self, x: f64) -> &mut Self {
         self.line.push(b' ');
         let s = self.floats.format(x);
-        // Integral values as integers ("1", not ryu's "1.0"), as the rest of the field writes them.
+        // Integral values as integers ("1", not ryu's "1.0"), as g2o files usually write them.
         let s = s.strip_suffix(".0").unwrap_or(s);
         self.line.extend_from_slice(s.as_bytes());
         self
