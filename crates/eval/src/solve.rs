@@ -561,5 +561,9 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         m.insert("factor_entries".into(), entries.into());
         m.insert("factor_flops".into(), flops.into());
     }
+    if let (Some(levels), Some(m)) = (&result.amg_levels, summary.as_object_mut()) {
+        // Per level, finest first: [block rows, stored 3x3 blocks].
+        m.insert("amg_levels".into(), serde_json::json!(levels));
+    }
     Ok((result.poses, summary))
 }

@@ -4,6 +4,7 @@
 //! Equation numbers refer to Warke et al. (`../shared/papers/000_37339885ed749618.txt`).
 #![warn(missing_docs)]
 
+pub mod amg;
 pub mod error;
 pub mod graph;
 pub mod init;

@@ -20,6 +20,7 @@
 #![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
+use posegraph::amg::{Amg, AmgSettings, Bsr};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use pudq::{Pose2, Pudq, euclidean_to_pudq_info, se2_to_pudq_info};
@@ -67,6 +68,9 @@ pub enum Preconditioner {
     Jacobi,
     /// Sparse Cholesky factorization of the Gauss-Newton matrix (faer), refactored each iteration.
     Cholesky,
+    /// One smoothed-aggregation multigrid V-cycle ([`posegraph::amg`]) of the Gauss-Newton matrix,
+    /// with the map's rigid motions as near-null space; rebuilt each iteration.
+    Amg,
 }
 
 impl Preconditioner {
@@ -76,6 +80,7 @@ impl Preconditioner {
             Preconditioner::None => "none",
             Preconditioner::Jacobi => "jacobi",
             Preconditioner::Cholesky => "cholesky",
+            Preconditioner::Amg => "amg",
         }
     }
 }
@@ -101,6 +106,8 @@ pub struct PgoSettings {
     /// Which estimate judges the data's scale. Default [`posegraph::ScaleReference::Chordal`]; pass
     /// `Start` when the initial estimate is the chordal initialization.
     pub scale_reference: posegraph::ScaleReference,
+    /// The multigrid hierarchy of [`Preconditioner::Amg`].
+    pub amg: AmgSettings,
 }
 
 impl Default for PgoSettings {
@@ -111,6 +118,7 @@ impl Default for PgoSettings {
             preconditioner: Preconditioner::Cholesky,
             scale_tolerances: true,
             scale_reference: posegraph::ScaleReference::Chordal,
+            amg: AmgSettings::default(),
         }
     }
 }
@@ -163,6 +171,19 @@ pub struct PudqPgo {
     settled: bool,
     /// Whether the factor is of the current point's Gauss-Newton matrix.
     factor_current: bool,
+    /// Near-null space (global rigid motions in each tangent basis) at the last point, for AMG.
+    rigid: Vec<Matrix3<f64>>,
+    amg: Option<Amg<3>>,
+    /// Settings of the multigrid hierarchy.
+    pub amg_settings: AmgSettings,
+    /// The fine AMG matrix with its slots (diagonal per free vertex; `(i, j)`, `(j, i)` per edge).
+    amg_matrix: Option<AmgMatrix>,
+}
+
+struct AmgMatrix {
+    a: posegraph::amg::Bsr<3>,
+    diag: Vec<usize>,
+    edge: Vec<Option<(usize, usize)>>,
 }
 
 impl PudqPgo {
@@ -217,6 +238,10 @@ impl PudqPgo {
             factorizations: 0,
             settled: false,
             factor_current: false,
+            rigid: Vec::new(),
+            amg: None,
+            amg_settings: AmgSettings::default(),
+            amg_matrix: None,
         })
     }
 
@@ -301,6 +326,15 @@ impl rtr::Problem for PudqPgo {
             self.jac_j[k] = jb;
         }
         self.factor_current = false;
+        if self.preconditioner == Preconditioner::Amg {
+            // d/de (Exp_1(e) (+) x_v) = Q_R(x_v) E_1: the global left action leaves every residual
+            // unchanged, so these are the Gauss-Newton matrix's null vectors (up to the anchor).
+            let e1 = Pudq::identity().tangent_basis();
+            self.rigid = (0..self.free.len())
+                .filter(|&v| self.free[v].is_some())
+                .map(|v| x[v].tangent_basis().transpose() * x[v].q_right() * e1)
+                .collect();
+        }
         f.value()
     }
 
@@ -322,6 +356,7 @@ impl rtr::Problem for PudqPgo {
             Preconditioner::None => {}
             Preconditioner::Jacobi => self.build_jacobi(),
             Preconditioner::Cholesky => self.build_cholesky(),
+            Preconditioner::Amg => self.build_amg(),
         }
     }
 
@@ -344,6 +379,9 @@ impl rtr::Problem for PudqPgo {
                 f.solve_in_place(out);
             }
             (Preconditioner::None, _) => out.copy_from_slice(r),
+            (Preconditioner::Amg, _) if self.amg.is_some() => {
+                self.amg.as_ref().expect("checked").vcycle(r, out)
+            }
             // Jacobi, or Cholesky whose factorization failed at this point.
             _ => {
                 for (b, m) in self.jacobi.iter().enumerate() {
@@ -369,14 +407,7 @@ impl PudqPgo {
     /// The 3x3 diagonal blocks of the Gauss-Newton matrix, per free vertex.
     fn diagonal_blocks(&self) -> Vec<Matrix3<f64>> {
         let mut d = vec![Matrix3::zeros(); self.num_free];
-        for (k, e) in self.edges.iter().enumerate() {
-            if let Some(f) = self.free[e.i] {
-                d[f] += self.jac_i[k].transpose() * e.omega * self.jac_i[k];
-            }
-            if let Some(f) = self.free[e.j] {
-                d[f] += self.jac_j[k].transpose() * e.omega * self.jac_j[k];
-            }
-        }
+        self.gauss_newton_blocks(|f, m| d[f] += m, |_, _| {});
         d
     }
 
@@ -393,6 +424,74 @@ impl PudqPgo {
             .collect();
     }
 
+    /// Calls `diag(free vertex, block)` and `off(edge, block (i, j))` with the Gauss-Newton blocks
+    /// `A^T Omega A`, `B^T Omega B` and `A^T Omega B` of every edge (eqs. 119-121); the off-diagonal
+    /// block only for an edge between two free vertices.
+    fn gauss_newton_blocks(
+        &self,
+        mut diag: impl FnMut(usize, &Matrix3<f64>),
+        mut off: impl FnMut(usize, &Matrix3<f64>),
+    ) {
+        for (k, e) in self.edges.iter().enumerate() {
+            let (ja, jb) = (&self.jac_i[k], &self.jac_j[k]);
+            let oa = e.omega * ja;
+            let ob = e.omega * jb;
+            let (fi, fj) = (self.free[e.i], self.free[e.j]);
+            if let Some(f) = fi {
+                diag(f, &(ja.transpose() * oa));
+            }
+            if let Some(f) = fj {
+                diag(f, &(jb.transpose() * ob));
+            }
+            if fi.is_some() && fj.is_some() {
+                off(k, &(ja.transpose() * ob));
+            }
+        }
+    }
+
+    /// Rebuilds the multigrid hierarchy at the current point: the variation of the near-null space
+    /// with the poses makes a lagged hierarchy a poor preconditioner (measured: 172 instead of 52
+    /// tCG steps at 10^5 poses when the prolongators of the first point are kept).
+    fn build_amg(&mut self) {
+        let mut m = self.amg_matrix.take().unwrap_or_else(|| {
+            let mut pairs = Vec::new();
+            let edge = self
+                .edges
+                .iter()
+                .map(|e| {
+                    let (a, b) = (self.free[e.i]?, self.free[e.j]?);
+                    pairs.push((a, b));
+                    Some(pairs.len() - 1)
+                })
+                .collect::<Vec<_>>();
+            let (a, diag, slots) = Bsr::symmetric_pattern(self.num_free, &pairs);
+            let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
+            AmgMatrix { a, diag, edge }
+        });
+        m.a.clear();
+        let a = std::cell::RefCell::new(&mut m.a);
+        self.gauss_newton_blocks(
+            |f, d| a.borrow_mut().add(m.diag[f], d),
+            |k, hij| {
+                let (ij, ji) = m.edge[k].expect("an edge between free vertices");
+                let mut a = a.borrow_mut();
+                a.add(ij, hij);
+                a.add(ji, &hij.transpose());
+            },
+        );
+        let built = Amg::new(m.a.clone(), self.rigid.clone(), self.amg_settings);
+        self.amg_matrix = Some(m);
+        self.factorizations += 1;
+        match built {
+            Ok(h) => self.amg = Some(h),
+            Err(_) => {
+                self.amg = None;
+                self.cholesky_failures += 1;
+                self.build_jacobi();
+            }
+        }
+    }
+
     /// The factorization is lagged once the iterates settle: while the last subproblem ended inside
     /// the trust region within [`LAG_MAX_INNER`] tCG steps (with an exact factor tCG ends after its
     /// first step), the factor of an earlier point stays the preconditioner (still symmetric
@@ -404,36 +503,35 @@ impl PudqPgo {
         if self.settled && self.factor.as_ref().is_some_and(|f| f.is_valid()) {
             return;
         }
-        let (Some(pattern), Some(values)) = (&self.pattern, &mut self.values) else {
+        let (Some(pattern), Some(mut values)) = (self.pattern.as_ref(), self.values.take()) else {
             return;
         };
         values.clear();
-        for (k, e) in self.edges.iter().enumerate() {
-            let (ja, jb) = (&self.jac_i[k], &self.jac_j[k]);
-            let oa = e.omega * ja;
-            let ob = e.omega * jb;
-            if let Some(f) = self.free[e.i] {
-                values.add(pattern.diagonal(f), &(ja.transpose() * oa));
-            }
-            if let Some(f) = self.free[e.j] {
-                values.add(pattern.diagonal(f), &(jb.transpose() * ob));
-            }
-            if let Some((slot, transposed)) = self.edge_slots[k] {
-                // Block (i, j) = A^T Omega B (eq. 120).
-                let hij = ja.transpose() * ob;
-                values.add(slot, &if transposed { hij.transpose() } else { hij });
-            }
-        }
+        let v = std::cell::RefCell::new(&mut values);
+        self.gauss_newton_blocks(
+            |f, d| v.borrow_mut().add(pattern.diagonal(f), d),
+            |k, hij| {
+                let (slot, transposed) = self.edge_slots[k].expect("an edge between free vertices");
+                v.borrow_mut()
+                    .add(slot, &if transposed { hij.transpose() } else { *hij });
+            },
+        );
         let result = match &mut self.factor {
-            Some(f) => pattern.refactor(values, f),
-            None => pattern.factor(values).map(|f| self.factor = Some(f)),
+            Some(f) => pattern.refactor(&values, f),
+            None => pattern.factor(&values).map(|f| self.factor = Some(f)),
         };
+        self.values = Some(values);
         self.factorizations += 1;
         self.factor_current = true;
         if result.is_err() {
             self.cholesky_failures += 1;
             self.build_jacobi();
         }
+    }
+
+    /// Block rows and stored blocks of each level of the last multigrid hierarchy, finest first.
+    pub fn amg_levels(&self) -> Option<Vec<(usize, usize)>> {
+        self.amg.as_ref().map(Amg::level_sizes)
     }
 
     /// Entries and flops ([`BlockPattern::factor_flops`]) of the Cholesky factor, when the
@@ -460,11 +558,15 @@ pub struct PgoResult {
     pub report: rtr::Report<Vec<Pudq>>,
     /// Outer iterations at which the Cholesky preconditioner failed and Jacobi was used.
     pub cholesky_failures: usize,
-    /// Numeric factorizations of the Gauss-Newton matrix (the preconditioner is lagged).
+    /// Numeric factorizations of the Gauss-Newton matrix (the preconditioner is lagged); with
+    /// [`Preconditioner::Amg`], hierarchies built.
     pub factorizations: usize,
     /// Entries and flops of one factorization ([`PudqPgo::factor_size`]), with the Cholesky
     /// preconditioner.
     pub factor_size: Option<(usize, f64)>,
+    /// Block rows and stored blocks per level of the last multigrid hierarchy, with
+    /// [`Preconditioner::Amg`].
+    pub amg_levels: Option<Vec<(usize, usize)>>,
     /// Seconds spent building the problem (information conversion, sparsity pattern, symbolic
     /// factorization) before the first iteration.
     pub setup_time_s: f64,
@@ -507,6 +609,7 @@ pub fn solve(
     }
     let start = std::time::Instant::now();
     let mut problem = PudqPgo::new(graph, settings.information, settings.preconditioner)?;
+    problem.amg_settings = settings.amg;
     let setup_time_s = start.elapsed().as_secs_f64();
     let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let mut rs = settings.rtr.clone();
@@ -523,6 +626,7 @@ pub fn solve(
         cholesky_failures: problem.cholesky_failures,
         factorizations: problem.factorizations,
         factor_size: problem.factor_size(),
+        amg_levels: problem.amg_levels(),
         setup_time_s,
         time_s: start.elapsed().as_secs_f64(),
     })

@@ -138,6 +138,10 @@ fn se2_objective_is_half_the_se2_log_cost() {
 fn solve_tight(g: &PoseGraph, init: &[Pose2], pre: Preconditioner) -> PgoResult {
     let s = PgoSettings {
         preconditioner: pre,
+        amg: AmgSettings {
+            coarse_blocks: 2,
+            ..Default::default()
+        },
         rtr: rtr::Settings {
             grad_tol: 1e-9,
             ..Default::default()
@@ -156,6 +160,11 @@ fn all_preconditioners_reach_the_same_minimum() {
             grad_tol: 1e-8,
             ..Default::default()
         },
+        // Coarsen the 39 free vertices so that the hierarchy has real levels.
+        amg: AmgSettings {
+            coarse_blocks: 4,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let costs: Vec<f64> = [
@@ -164,6 +173,7 @@ fn all_preconditioners_reach_the_same_minimum() {
         Preconditioner::Cholesky,
     ]
     .into_iter()
+    .chain([Preconditioner::Amg])
     .map(|pre| {
         let r = solve(&g, &init, &s(pre), &mut rtr::Silent).unwrap();
         assert_eq!(r.report.stop, rtr::StopReason::GradientTolerance, "{pre:?}");
@@ -171,8 +181,7 @@ fn all_preconditioners_reach_the_same_minimum() {
     })
     .collect();
     assert!(
-        (costs[0] - costs[1]).abs() < 1e-9 * costs[0]
-            && (costs[0] - costs[2]).abs() < 1e-9 * costs[0],
+        costs.iter().all(|c| (costs[0] - c).abs() < 1e-9 * costs[0]),
         "{costs:?}"
     );
 }
@@ -184,6 +193,7 @@ fn pure_chain_solves_to_zero_cost_and_single_edge_works() {
         Preconditioner::None,
         Preconditioner::Jacobi,
         Preconditioner::Cholesky,
+        Preconditioner::Amg,
     ] {
         let r = solve_tight(&g, &init, pre);
         assert!(r.report.cost < 1e-12, "{pre:?}: {}", r.report.cost);
@@ -194,6 +204,7 @@ fn pure_chain_solves_to_zero_cost_and_single_edge_works() {
         Preconditioner::None,
         Preconditioner::Jacobi,
         Preconditioner::Cholesky,
+        Preconditioner::Amg,
     ] {
         let r = solve_tight(&g, &init[..2], pre);
         assert!(r.report.cost < 1e-12 && r.poses.iter().all(|p| p.is_finite()));
@@ -219,10 +230,15 @@ fn robust_to_pi_rotations_coincident_poses_and_extreme_information() {
                 Preconditioner::None,
                 Preconditioner::Jacobi,
                 Preconditioner::Cholesky,
+                Preconditioner::Amg,
             ] {
                 let s = PgoSettings {
                     information: info,
                     preconditioner: pre,
+                    amg: AmgSettings {
+                        coarse_blocks: 2,
+                        ..Default::default()
+                    },
                     rtr: rtr::Settings {
                         max_iterations: 200,
                         ..Default::default()
@@ -239,6 +255,62 @@ fn robust_to_pi_rotations_coincident_poses_and_extreme_information() {
             }
         }
     }
+}
+
+#[test]
+fn rigid_motions_leave_every_residual_unchanged() {
+    // The AMG near-null space: per vertex E_x^T Q_R(x) E_1 (the global left action), on which
+    // every edge Jacobian between free vertices vanishes, and which finite differences confirm.
+    let (g, init) = random_graph(30, 25, 4);
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let mut grad = vec![0.0; p.tangent_len()];
+    p.linearize(&x, &mut grad);
+    assert_eq!(p.rigid.len(), p.num_free);
+    for (k, e) in p.edges.iter().enumerate() {
+        if let (Some(a), Some(b)) = (p.free[e.i], p.free[e.j]) {
+            let u = p.jac_i[k] * p.rigid[a] + p.jac_j[k] * p.rigid[b];
+            assert!(u.abs().max() < 1e-12, "edge {k}: {u}");
+        }
+    }
+    // The same motion as a finite step: x_v -> Exp_1(h e_c) (+) x_v moves no residual.
+    let h = 1e-6;
+    for c in 0..3 {
+        let mut v = Vector3::zeros();
+        v[c] = h;
+        let g0 = Pudq::exp(&v);
+        let moved: Vec<Pudq> = x.iter().map(|xv| g0.compose(xv)).collect();
+        let (r0, r1) = (p.residuals(&x), p.residuals(&moved));
+        let worst = r0.iter().zip(&r1).map(|(a, b)| (a - b).abs().max()).fold(0.0, f64::max);
+        assert!(worst < 1e-12, "generator {c}: {worst}");
+        // And the tangent of that step at x_v is h times the rigid block's column.
+        for (vtx, xv) in x.iter().enumerate().skip(1) {
+            let f = p.free[vtx].unwrap();
+            let d = xv.tangent_basis().transpose() * (moved[vtx].0 - xv.0) / h;
+            assert!((d - p.rigid[f].column(c)).abs().max() < 1e-5, "vertex {vtx}");
+        }
+    }
+}
+
+#[test]
+fn amg_preconditioner_reaches_the_cholesky_optimum_on_a_published_file() {
+    let dir = posegraph::published_data_dir().expect("published datasets in ../shared");
+    let g = posegraph::read_g2o(dir.join("M3500_1.g2o"), &Default::default()).unwrap();
+    let init = posegraph::chordal_initialization(&g).unwrap();
+    let run = |pre| {
+        let s = PgoSettings {
+            preconditioner: pre,
+            scale_reference: posegraph::ScaleReference::Start,
+            ..Default::default()
+        };
+        solve(&g, &init, &s, &mut rtr::Silent).unwrap()
+    };
+    let (amg, chol) = (run(Preconditioner::Amg), run(Preconditioner::Cholesky));
+    assert_eq!(amg.report.stop, rtr::StopReason::GradientTolerance);
+    let levels = amg.amg_levels.expect("a hierarchy");
+    assert!(levels.len() >= 3 && levels[0].0 == g.num_vertices() - 1, "{levels:?}");
+    let rel = (amg.report.cost - chol.report.cost).abs() / chol.report.cost;
+    assert!(rel < 1e-12, "{} vs {}", amg.report.cost, chol.report.cost);
 }
 
 #[test]

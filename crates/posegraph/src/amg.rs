@@ -1,0 +1,692 @@
+//! Smoothed-aggregation algebraic multigrid for block-sparse symmetric positive definite systems.
+//!
+//! The preconditioner whose cost grows linearly with the graph (Vanek, Mandel & Brezina 1996): the
+//! block graph is split into aggregates of neighbouring blocks, a tentative prolongator maps each
+//! aggregate's coarse unknowns onto its blocks through the near-null space (for pose graphs the
+//! rigid motions of the whole map), a damped block-Jacobi step smooths it, and the coarse operator
+//! is the Galerkin product `P^T A P`, recursively, down to a dense Cholesky solve. One symmetric
+//! V-cycle (forward block Gauss-Seidel before the coarse correction, backward after) is the
+//! preconditioner: symmetric and positive definite, as preconditioned CG requires.
+
+use nalgebra::{DMatrix, SMatrix, SVector};
+
+type Block<const B: usize> = SMatrix<f64, B, B>;
+type Vec3<const B: usize> = SVector<f64, B>;
+
+/// A block-sparse matrix (block CSR) of `B x B` blocks.
+#[derive(Clone, Debug)]
+pub struct Bsr<const B: usize> {
+    rows: usize,
+    cols: usize,
+    ptr: Vec<usize>,
+    col: Vec<usize>,
+    val: Vec<Block<B>>,
+}
+
+impl<const B: usize> Bsr<B> {
+    /// The symmetric matrix with diagonal blocks `diag` and off-diagonal blocks `(i, j, M)`, each
+    /// meaning block `(i, j) = M` and block `(j, i) = M^T`; repeated pairs are summed.
+    pub fn symmetric(diag: &[Block<B>], off: &[(usize, usize, Block<B>)]) -> Self {
+        let n = diag.len();
+        let mut triplets: Vec<(usize, usize, Block<B>)> = Vec::with_capacity(n + 2 * off.len());
+        triplets.extend(diag.iter().enumerate().map(|(i, d)| (i, i, *d)));
+        for &(i, j, m) in off {
+            triplets.push((i, j, m));
+            triplets.push((j, i, m.transpose()));
+        }
+        Self::from_triplets(n, n, triplets)
+    }
+
+    /// The pattern (zero values) of the symmetric matrix with every diagonal block and the blocks
+    /// `(i, j)`, `(j, i)` of each pair, with the value slots: per diagonal block, and per pair those
+    /// of `(i, j)` and `(j, i)` (repeated pairs share slots).
+    pub fn symmetric_pattern(
+        n: usize,
+        pairs: &[(usize, usize)],
+    ) -> (Self, Vec<usize>, Vec<(usize, usize)>) {
+        let zero = Block::<B>::zeros();
+        let diag = vec![zero; n];
+        let off: Vec<_> = pairs.iter().map(|&(i, j)| (i, j, zero)).collect();
+        let m = Self::symmetric(&diag, &off);
+        let find = |i: usize, j: usize| {
+            let r = m.ptr[i]..m.ptr[i + 1];
+            m.ptr[i] + m.col[r].binary_search(&j).expect("in the pattern")
+        };
+        let dslots = (0..n).map(|i| find(i, i)).collect();
+        let pslots = pairs.iter().map(|&(i, j)| (find(i, j), find(j, i))).collect();
+        (m, dslots, pslots)
+    }
+
+    /// Sets every stored block to zero.
+    pub fn clear(&mut self) {
+        self.val.iter_mut().for_each(|v| *v = Block::<B>::zeros());
+    }
+
+    /// Adds `m` to the block in `slot` (see [`Bsr::symmetric_pattern`]).
+    #[inline]
+    pub fn add(&mut self, slot: usize, m: &Block<B>) {
+        self.val[slot] += m;
+    }
+
+    fn from_triplets(rows: usize, cols: usize, mut t: Vec<(usize, usize, Block<B>)>) -> Self {
+        t.sort_unstable_by_key(|&(i, j, _)| (i, j));
+        let mut ptr = vec![0; rows + 1];
+        let mut col = Vec::with_capacity(t.len());
+        let mut val: Vec<Block<B>> = Vec::with_capacity(t.len());
+        let mut last = None;
+        for (i, j, m) in t {
+            if last == Some((i, j)) {
+                *val.last_mut().expect("a previous block") += m;
+            } else {
+                col.push(j);
+                val.push(m);
+                ptr[i + 1] += 1;
+                last = Some((i, j));
+            }
+        }
+        for i in 0..rows {
+            ptr[i + 1] += ptr[i];
+        }
+        Bsr {
+            rows,
+            cols,
+            ptr,
+            col,
+            val,
+        }
+    }
+
+    /// Block rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Stored blocks.
+    pub fn nnz_blocks(&self) -> usize {
+        self.col.len()
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (usize, &Block<B>)> {
+        let r = self.ptr[i]..self.ptr[i + 1];
+        self.col[r.clone()].iter().copied().zip(&self.val[r])
+    }
+
+    /// `y = self x`.
+    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+        for i in 0..self.rows {
+            let mut s = Vec3::<B>::zeros();
+            for (j, m) in self.row(i) {
+                s += m * get::<B>(x, j);
+            }
+            set::<B>(y, i, &s);
+        }
+    }
+
+    /// The transpose (a counting sort by column keeps each row's columns sorted).
+    fn transpose(&self) -> Self {
+        let mut ptr = vec![0; self.cols + 1];
+        for &j in &self.col {
+            ptr[j + 1] += 1;
+        }
+        for j in 0..self.cols {
+            ptr[j + 1] += ptr[j];
+        }
+        let mut next = ptr.clone();
+        let mut col = vec![0; self.col.len()];
+        let mut val = vec![Block::<B>::zeros(); self.col.len()];
+        for i in 0..self.rows {
+            for (j, m) in self.row(i) {
+                col[next[j]] = i;
+                val[next[j]] = m.transpose();
+                next[j] += 1;
+            }
+        }
+        Bsr {
+            rows: self.cols,
+            cols: self.rows,
+            ptr,
+            col,
+            val,
+        }
+    }
+
+    /// `self * other` (Gustavson's row-by-row product with a dense accumulator; sorted rows keep the
+    /// later products' accesses in memory order).
+    fn matmul(&self, other: &Self) -> Self {
+        assert_eq!(self.cols, other.rows);
+        let mut ptr = Vec::with_capacity(self.rows + 1);
+        ptr.push(0);
+        let mut col = Vec::new();
+        let mut val = Vec::new();
+        let mut slot = vec![usize::MAX; other.cols];
+        let mut acc: Vec<Block<B>> = vec![Block::<B>::zeros(); other.cols];
+        let mut touched = Vec::new();
+        for i in 0..self.rows {
+            touched.clear();
+            for (k, a) in self.row(i) {
+                for (j, b) in other.row(k) {
+                    if slot[j] == usize::MAX {
+                        slot[j] = 0;
+                        acc[j] = a * b;
+                        touched.push(j);
+                    } else {
+                        acc[j] += a * b;
+                    }
+                }
+            }
+            touched.sort_unstable();
+            for &j in &touched {
+                col.push(j);
+                val.push(acc[j]);
+                slot[j] = usize::MAX;
+            }
+            ptr.push(col.len());
+        }
+        Bsr {
+            rows: self.rows,
+            cols: other.cols,
+            ptr,
+            col,
+            val,
+        }
+    }
+
+    fn diagonal(&self) -> Vec<Block<B>> {
+        (0..self.rows)
+            .map(|i| {
+                self.row(i)
+                    .find(|&(j, _)| j == i)
+                    .map_or(Block::<B>::zeros(), |(_, m)| *m)
+            })
+            .collect()
+    }
+}
+
+#[inline]
+fn get<const B: usize>(x: &[f64], i: usize) -> Vec3<B> {
+    Vec3::<B>::from_column_slice(&x[B * i..B * i + B])
+}
+
+#[inline]
+fn set<const B: usize>(x: &mut [f64], i: usize, v: &Vec3<B>) {
+    x[B * i..B * i + B].copy_from_slice(v.as_slice());
+}
+
+/// Settings of the hierarchy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AmgSettings {
+    /// Block rows from which the coarsest level is solved densely.
+    pub coarse_blocks: usize,
+    /// Gauss-Seidel sweeps before and after each coarse correction.
+    pub sweeps: usize,
+    /// Damping `omega / rho(D^-1 A)` of the prolongator smoothing; `omega = 4/3` is the classic.
+    pub omega: f64,
+}
+
+impl Default for AmgSettings {
+    fn default() -> Self {
+        AmgSettings {
+            coarse_blocks: 100,
+            sweeps: 1,
+            omega: 4.0 / 3.0,
+        }
+    }
+}
+
+struct Level<const B: usize> {
+    a: Bsr<B>,
+    dinv: Vec<Block<B>>,
+    p: Bsr<B>,
+    r: Bsr<B>,
+}
+
+/// A smoothed-aggregation hierarchy: apply it with [`Amg::vcycle`].
+pub struct Amg<const B: usize> {
+    levels: Vec<Level<B>>,
+    coarse: nalgebra::Cholesky<f64, nalgebra::Dyn>,
+    coarse_a: Bsr<B>,
+    settings: AmgSettings,
+    /// One set of vectors per level, reused by every V-cycle.
+    work: std::sync::Mutex<Vec<Work>>,
+}
+
+impl<const B: usize> Amg<B> {
+    /// Builds the hierarchy of `a` with near-null space `null` (per block row, `B` columns).
+    /// Errors when a diagonal block or the coarsest matrix is not positive definite.
+    pub fn new(a: Bsr<B>, null: Vec<Block<B>>, settings: AmgSettings) -> Result<Self, String> {
+        let mut levels = Vec::new();
+        let mut a = a;
+        let mut null = null;
+        while a.rows() > settings.coarse_blocks {
+            let dinv = inverse_diagonal(&a)?;
+            let (agg, naggs) = aggregate(&a);
+            if naggs * 10 > a.rows() * 9 {
+                break;
+            }
+            let (pt, coarse_null) = tentative(&agg, naggs, &null)?;
+            let rho = spectral_radius(&a, &dinv);
+            let mut p = a.matmul(&pt);
+            let w = settings.omega / rho;
+            for i in 0..p.rows {
+                let d = dinv[i];
+                let (c0, t) = (agg[i], pt.val[i]);
+                for k in p.ptr[i]..p.ptr[i + 1] {
+                    let m = (d * p.val[k]) * (-w);
+                    p.val[k] = if p.col[k] == c0 { t + m } else { m };
+                }
+            }
+            let r = p.transpose();
+            let coarse = r.matmul(&a.matmul(&p));
+            levels.push(Level { a, dinv, p, r });
+            a = coarse;
+            null = coarse_null;
+        }
+        let coarse = dense_cholesky(&a)?;
+        let work = levels
+            .iter()
+            .map(|l| &l.a)
+            .chain(std::iter::once(&a))
+            .map(|a| Work::new(B * a.rows()))
+            .collect();
+        Ok(Amg {
+            levels,
+            coarse,
+            coarse_a: a,
+            settings,
+            work: std::sync::Mutex::new(work),
+        })
+    }
+
+    /// Block rows and stored blocks of each level, finest first (the coarsest is solved densely).
+    pub fn level_sizes(&self) -> Vec<(usize, usize)> {
+        self.levels
+            .iter()
+            .map(|l| &l.a)
+            .chain(std::iter::once(&self.coarse_a))
+            .map(|a| (a.rows(), a.nnz_blocks()))
+            .collect()
+    }
+
+    /// Levels (including the dense coarsest one).
+    pub fn num_levels(&self) -> usize {
+        self.levels.len() + 1
+    }
+
+    /// Stored blocks of all levels over those of the finest (the operator complexity).
+    pub fn operator_complexity(&self) -> f64 {
+        let fine = self
+            .levels
+            .first()
+            .map_or(self.coarse_a.nnz_blocks(), |l| l.a.nnz_blocks());
+        let total: usize = self.levels.iter().map(|l| l.a.nnz_blocks()).sum::<usize>()
+            + self.coarse_a.nnz_blocks();
+        total as f64 / fine as f64
+    }
+
+    /// `x = V(b)`: one symmetric V-cycle from a zero guess.
+    pub fn vcycle(&self, b: &[f64], x: &mut [f64]) {
+        let mut guard = self.work.lock().unwrap_or_else(|e| e.into_inner());
+        let work = &mut *guard;
+        work[0].b.copy_from_slice(b);
+        for (l, lev) in self.levels.iter().enumerate() {
+            let (here, below) = work.split_at_mut(l + 1);
+            let w = &mut here[l];
+            w.x.iter_mut().for_each(|v| *v = 0.0);
+            for _ in 0..self.settings.sweeps {
+                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, false);
+            }
+            lev.a.mul_vec(&w.x, &mut w.r);
+            for (ri, bi) in w.r.iter_mut().zip(&w.b) {
+                *ri = bi - *ri;
+            }
+            lev.r.mul_vec(&w.r, &mut below[0].b);
+        }
+        let last = work.last_mut().expect("one work set per level");
+        last.x.copy_from_slice(&last.b);
+        let n = last.x.len();
+        self.coarse
+            .solve_mut(&mut nalgebra::DVectorViewMut::from_slice(&mut last.x, n));
+        for (l, lev) in self.levels.iter().enumerate().rev() {
+            let (here, below) = work.split_at_mut(l + 1);
+            let w = &mut here[l];
+            lev.p.mul_vec(&below[0].x, &mut w.r);
+            for (xi, ri) in w.x.iter_mut().zip(&w.r) {
+                *xi += ri;
+            }
+            for _ in 0..self.settings.sweeps {
+                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, true);
+            }
+        }
+        x.copy_from_slice(&work[0].x);
+    }
+}
+
+/// Vectors of one level of a V-cycle: right-hand side, iterate, residual.
+struct Work {
+    b: Vec<f64>,
+    x: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl Work {
+    fn new(n: usize) -> Self {
+        Work {
+            b: vec![0.0; n],
+            x: vec![0.0; n],
+            r: vec![0.0; n],
+        }
+    }
+}
+
+/// The inverses of the diagonal blocks.
+fn inverse_diagonal<const B: usize>(a: &Bsr<B>) -> Result<Vec<Block<B>>, String> {
+    a.diagonal()
+        .iter()
+        .map(|d| {
+            d.cholesky()
+                .map(|c| c.inverse())
+                .ok_or_else(|| "a diagonal block is not positive definite".to_string())
+        })
+        .collect()
+}
+
+/// The dense Cholesky factorization of a (small) block matrix.
+fn dense_cholesky<const B: usize>(
+    a: &Bsr<B>,
+) -> Result<nalgebra::Cholesky<f64, nalgebra::Dyn>, String> {
+    let n = B * a.rows();
+    let mut dense = DMatrix::<f64>::zeros(n, n);
+    for i in 0..a.rows() {
+        for (j, m) in a.row(i) {
+            dense.view_mut((B * i, B * j), (B, B)).copy_from(m);
+        }
+    }
+    dense
+        .cholesky()
+        .ok_or_else(|| "the coarsest matrix is not positive definite".to_string())
+}
+
+/// One block Gauss-Seidel sweep on `A x = b` (forward, or backward when `reverse`).
+fn gauss_seidel<const B: usize>(
+    a: &Bsr<B>,
+    dinv: &[Block<B>],
+    b: &[f64],
+    x: &mut [f64],
+    reverse: bool,
+) {
+    let mut visit = |i: usize| {
+        let mut s = get::<B>(b, i);
+        for (j, m) in a.row(i) {
+            if j != i {
+                s -= m * get::<B>(x, j);
+            }
+        }
+        set::<B>(x, i, &(dinv[i] * s));
+    };
+    if reverse {
+        (0..a.rows).rev().for_each(&mut visit);
+    } else {
+        (0..a.rows).for_each(&mut visit);
+    }
+}
+
+/// Greedy aggregation of the block graph (Vanek et al.'s three passes; every connection counts as
+/// strong): roots whose neighbours are all free take them; the rest join a neighbouring aggregate;
+/// leftovers form aggregates with their free neighbours.
+fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
+    const FREE: usize = usize::MAX;
+    let n = a.rows();
+    let mut agg = vec![FREE; n];
+    let mut count = 0;
+    for i in 0..n {
+        if agg[i] == FREE && a.row(i).all(|(j, _)| agg[j] == FREE) {
+            for (j, _) in a.row(i) {
+                agg[j] = count;
+            }
+            agg[i] = count;
+            count += 1;
+        }
+    }
+    let first = agg.clone();
+    for i in 0..n {
+        if agg[i] == FREE
+            && let Some((j, _)) = a.row(i).find(|&(j, _)| first[j] != FREE)
+        {
+            agg[i] = first[j];
+        }
+    }
+    for i in 0..n {
+        if agg[i] == FREE {
+            agg[i] = count;
+            for (j, _) in a.row(i) {
+                if agg[j] == FREE {
+                    agg[j] = count;
+                }
+            }
+            count += 1;
+        }
+    }
+    (agg, count)
+}
+
+/// The tentative prolongator (one block per fine row) and the coarse near-null space: per
+/// aggregate, the thin QR factorization of its stacked near-null-space blocks.
+fn tentative<const B: usize>(
+    agg: &[usize],
+    naggs: usize,
+    null: &[Block<B>],
+) -> Result<(Bsr<B>, Vec<Block<B>>), String> {
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); naggs];
+    for (i, &g) in agg.iter().enumerate() {
+        members[g].push(i);
+    }
+    let mut val = vec![Block::<B>::zeros(); agg.len()];
+    let mut coarse = Vec::with_capacity(naggs);
+    for m in &members {
+        let mut stacked = DMatrix::<f64>::zeros(B * m.len(), B);
+        for (k, &i) in m.iter().enumerate() {
+            stacked.view_mut((B * k, 0), (B, B)).copy_from(&null[i]);
+        }
+        let qr = stacked.qr();
+        let (q, r) = (qr.q(), qr.r());
+        for (k, &i) in m.iter().enumerate() {
+            val[i] = q.fixed_view::<B, B>(B * k, 0).into_owned();
+        }
+        let r = Block::<B>::from_fn(|i, j| r[(i, j)]);
+        if r.diagonal().iter().any(|d| d.abs() < 1e-300) {
+            return Err("the near-null space is rank deficient on an aggregate".into());
+        }
+        coarse.push(r);
+    }
+    let ptr = (0..=agg.len()).collect();
+    Ok((
+        Bsr {
+            rows: agg.len(),
+            cols: naggs,
+            ptr,
+            col: agg.to_vec(),
+            val,
+        },
+        coarse,
+    ))
+}
+
+/// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.
+fn spectral_radius<const B: usize>(a: &Bsr<B>, dinv: &[Block<B>]) -> f64 {
+    let n = B * a.rows();
+    let mut v: Vec<f64> = (0..n).map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0).collect();
+    let mut w = vec![0.0; n];
+    let mut lambda = 1.0;
+    for _ in 0..15 {
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v.iter_mut().for_each(|x| *x /= norm);
+        a.mul_vec(&v, &mut w);
+        for i in 0..a.rows() {
+            let y = dinv[i] * get::<B>(&w, i);
+            set::<B>(&mut w, i, &y);
+        }
+        lambda = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        std::mem::swap(&mut v, &mut w);
+    }
+    1.1 * lambda.max(f64::MIN_POSITIVE)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+    use rand::rngs::StdRng;
+    use rand::{RngExt, SeedableRng};
+
+    fn dense(a: &Bsr<3>) -> DMatrix<f64> {
+        let mut d = DMatrix::zeros(3 * a.rows, 3 * a.cols);
+        for i in 0..a.rows {
+            for (j, m) in a.row(i) {
+                let mut v = d.view_mut((3 * i, 3 * j), (3, 3));
+                v += m;
+            }
+        }
+        d
+    }
+
+    fn random_block(rng: &mut StdRng) -> Matrix3<f64> {
+        Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0))
+    }
+
+    /// A `side x side` grid of poses with 3x3 SPD edge weights, connected like a Laplacian
+    /// (`W` on both diagonals, `-W` off the diagonal) and pinned at block 0: SPD, and the
+    /// block-constant vectors span its near-null space.
+    fn grid(side: usize, rng: &mut StdRng) -> Bsr<3> {
+        let n = side * side;
+        let mut diag = vec![Matrix3::zeros(); n];
+        let mut off = Vec::new();
+        for r in 0..side {
+            for c in 0..side {
+                let i = r * side + c;
+                for j in [(c + 1 < side).then(|| i + 1), (r + 1 < side).then(|| i + side)]
+                    .into_iter()
+                    .flatten()
+                {
+                    let l = random_block(rng);
+                    let w = l * l.transpose() + Matrix3::identity();
+                    diag[i] += w;
+                    diag[j] += w;
+                    off.push((i, j, -w));
+                }
+            }
+        }
+        diag[0] += Matrix3::identity();
+        Bsr::symmetric(&diag, &off)
+    }
+
+    #[test]
+    fn block_products_match_dense_ones() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let mut sparse = |rows: usize, cols: usize| {
+            let t = (0..3 * rows)
+                .map(|_| {
+                    let (i, j) = (rng.random_range(0..rows), rng.random_range(0..cols));
+                    (i, j, random_block(&mut rng))
+                })
+                .collect();
+            Bsr::from_triplets(rows, cols, t)
+        };
+        let (a, b) = (sparse(7, 5), sparse(5, 4));
+        let err = |x: DMatrix<f64>, y: DMatrix<f64>| (x - y).abs().max();
+        assert!(err(dense(&a.matmul(&b)), dense(&a) * dense(&b)) < 1e-12);
+        assert!(err(dense(&a.transpose()), dense(&a).transpose()) < 1e-15);
+        let x: Vec<f64> = (0..15).map(|k| (k as f64).sin()).collect();
+        let mut y = vec![0.0; 21];
+        a.mul_vec(&x, &mut y);
+        let yd = dense(&a) * nalgebra::DVector::from_vec(x);
+        assert!(y.iter().zip(yd.iter()).all(|(p, q)| (p - q).abs() < 1e-12));
+    }
+
+    #[test]
+    fn symmetric_pattern_slots_address_the_right_blocks() {
+        let pairs = [(0, 2), (2, 1), (0, 2)];
+        let (mut a, d, s) = Bsr::<3>::symmetric_pattern(3, &pairs);
+        let m = Matrix3::from_fn(|i, j| (3 * i + j) as f64);
+        for &(ij, ji) in &s {
+            a.add(ij, &m);
+            a.add(ji, &m.transpose());
+        }
+        a.add(d[1], &Matrix3::identity());
+        let full = dense(&a);
+        assert_eq!(full.view((0, 6), (3, 3)), 2.0 * m);
+        assert_eq!(full.view((6, 0), (3, 3)), 2.0 * m.transpose());
+        assert_eq!(full.view((6, 3), (3, 3)), m);
+        assert_eq!(full.view((3, 3), (3, 3)), Matrix3::identity());
+        assert_eq!(a.nnz_blocks(), 3 + 4);
+    }
+
+    #[test]
+    fn vcycle_is_a_symmetric_positive_definite_preconditioner_that_makes_cg_fast() {
+        let mut rng = StdRng::seed_from_u64(2);
+        let a = grid(40, &mut rng);
+        let n = 3 * a.rows();
+        let null = vec![Matrix3::identity(); a.rows()];
+        let amg = Amg::new(a.clone(), null, AmgSettings::default()).unwrap();
+        assert!(amg.num_levels() >= 3, "{:?}", amg.level_sizes());
+        assert!(amg.operator_complexity() < 3.0);
+        let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
+        let (b1, b2): (Vec<f64>, Vec<f64>) = (0..n)
+            .map(|_| (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)))
+            .unzip();
+        let (mut v1, mut v2) = (vec![0.0; n], vec![0.0; n]);
+        amg.vcycle(&b1, &mut v1);
+        amg.vcycle(&b2, &mut v2);
+        let (s12, s21) = (dot(&v1, &b2), dot(&b1, &v2));
+        assert!((s12 - s21).abs() <= 1e-10 * s12.abs().max(1.0), "{s12} vs {s21}");
+        assert!(dot(&v1, &b1) > 0.0 && dot(&v2, &b2) > 0.0);
+        // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
+        let jacobi = inverse_diagonal(&a).unwrap();
+        let pcg = |apply: &dyn Fn(&[f64], &mut [f64])| {
+            let (mut x, mut r, mut z, mut q) = (vec![0.0; n], b1.clone(), vec![0.0; n], vec![0.0; n]);
+            apply(&r, &mut z);
+            let mut p = z.clone();
+            let mut rz = dot(&r, &z);
+            let r0 = dot(&r, &r).sqrt();
+            for k in 1..=2000 {
+                a.mul_vec(&p, &mut q);
+                let alpha = rz / dot(&p, &q);
+                x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
+                r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
+                if dot(&r, &r).sqrt() <= 1e-8 * r0 {
+                    let mut ax = vec![0.0; n];
+                    a.mul_vec(&x, &mut ax);
+                    let res = ax.iter().zip(&b1).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
+                    assert!(res.sqrt() <= 1e-7 * r0);
+                    return k;
+                }
+                apply(&r, &mut z);
+                let rz_new = dot(&r, &z);
+                p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + rz_new / rz * *p);
+                rz = rz_new;
+            }
+            usize::MAX
+        };
+        let with_amg = pcg(&|r, z| amg.vcycle(r, z));
+        let with_jacobi = pcg(&|r, z| {
+            for (i, d) in jacobi.iter().enumerate() {
+                set::<3>(z, i, &(d * get::<3>(r, i)));
+            }
+        });
+        assert!(with_amg <= 30 && 4 * with_amg < with_jacobi, "{with_amg} vs {with_jacobi}");
+    }
+
+    #[test]
+    fn indefinite_input_is_an_error_not_a_panic() {
+        let mut rng = StdRng::seed_from_u64(3);
+        let mut a = grid(20, &mut rng);
+        let null = vec![Matrix3::identity(); a.rows()];
+        let d5 = (a.ptr[5]..a.ptr[6]).find(|&k| a.col[k] == 5).unwrap();
+        a.val[d5] = -Matrix3::identity();
+        assert!(Amg::new(a, null.clone(), AmgSettings::default()).is_err());
+        let small = grid(3, &mut rng);
+        let mut flipped = small.clone();
+        flipped.val.iter_mut().for_each(|m| *m = -*m);
+        assert!(Amg::new(flipped, null[..9].to_vec(), AmgSettings::default()).is_err());
+        assert!(Amg::new(small, null[..9].to_vec(), AmgSettings::default()).is_ok());
+    }
+}
