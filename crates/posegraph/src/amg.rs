@@ -53,7 +53,10 @@ impl<const B: usize> Bsr<B> {
             m.ptr[i] + m.col[r].binary_search(&j).expect("in the pattern")
         };
         let dslots = (0..n).map(|i| find(i, i)).collect();
-        let pslots = pairs.iter().map(|&(i, j)| (find(i, j), find(j, i))).collect();
+        let pslots = pairs
+            .iter()
+            .map(|&(i, j)| (find(i, j), find(j, i)))
+            .collect();
         (m, dslots, pslots)
     }
 
@@ -448,11 +451,11 @@ fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
         }
     }
     let first = agg.clone();
-    for i in 0..n {
-        if agg[i] == FREE
+    for (i, g) in agg.iter_mut().enumerate() {
+        if *g == FREE
             && let Some((j, _)) = a.row(i).find(|&(j, _)| first[j] != FREE)
         {
-            agg[i] = first[j];
+            *g = first[j];
         }
     }
     for i in 0..n {
@@ -514,21 +517,31 @@ fn tentative<const B: usize>(
 /// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.
 fn spectral_radius<const B: usize>(a: &Bsr<B>, dinv: &[Block<B>]) -> f64 {
     let n = B * a.rows();
-    let mut v: Vec<f64> = (0..n).map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0).collect();
+    let mut v: Vec<f64> = (0..n)
+        .map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0)
+        .collect();
     let mut w = vec![0.0; n];
     let mut lambda = 1.0;
     for _ in 0..15 {
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(norm > 0.0 && norm.is_finite()) {
+            break;
+        }
         v.iter_mut().for_each(|x| *x /= norm);
         a.mul_vec(&v, &mut w);
-        for i in 0..a.rows() {
-            let y = dinv[i] * get::<B>(&w, i);
+        for (i, d) in dinv.iter().enumerate() {
+            let y = d * get::<B>(&w, i);
             set::<B>(&mut w, i, &y);
         }
         lambda = w.iter().map(|x| x * x).sum::<f64>().sqrt();
         std::mem::swap(&mut v, &mut w);
     }
-    1.1 * lambda.max(f64::MIN_POSITIVE)
+    // Power iteration approaches rho from below; the margin keeps the smoother's damping safe.
+    if lambda.is_finite() && lambda > 0.0 {
+        1.1 * lambda
+    } else {
+        1.0
+    }
 }
 
 #[cfg(test)]
@@ -563,9 +576,12 @@ mod tests {
         for r in 0..side {
             for c in 0..side {
                 let i = r * side + c;
-                for j in [(c + 1 < side).then(|| i + 1), (r + 1 < side).then(|| i + side)]
-                    .into_iter()
-                    .flatten()
+                for j in [
+                    (c + 1 < side).then(|| i + 1),
+                    (r + 1 < side).then(|| i + side),
+                ]
+                .into_iter()
+                .flatten()
                 {
                     let l = random_block(rng);
                     let w = l * l.transpose() + Matrix3::identity();
@@ -637,12 +653,16 @@ mod tests {
         amg.vcycle(&b1, &mut v1);
         amg.vcycle(&b2, &mut v2);
         let (s12, s21) = (dot(&v1, &b2), dot(&b1, &v2));
-        assert!((s12 - s21).abs() <= 1e-10 * s12.abs().max(1.0), "{s12} vs {s21}");
+        assert!(
+            (s12 - s21).abs() <= 1e-10 * s12.abs().max(1.0),
+            "{s12} vs {s21}"
+        );
         assert!(dot(&v1, &b1) > 0.0 && dot(&v2, &b2) > 0.0);
         // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
         let jacobi = inverse_diagonal(&a).unwrap();
         let pcg = |apply: &dyn Fn(&[f64], &mut [f64])| {
-            let (mut x, mut r, mut z, mut q) = (vec![0.0; n], b1.clone(), vec![0.0; n], vec![0.0; n]);
+            let (mut x, mut r, mut z, mut q) =
+                (vec![0.0; n], b1.clone(), vec![0.0; n], vec![0.0; n]);
             apply(&r, &mut z);
             let mut p = z.clone();
             let mut rz = dot(&r, &z);
@@ -655,13 +675,19 @@ mod tests {
                 if dot(&r, &r).sqrt() <= 1e-8 * r0 {
                     let mut ax = vec![0.0; n];
                     a.mul_vec(&x, &mut ax);
-                    let res = ax.iter().zip(&b1).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
+                    let res = ax
+                        .iter()
+                        .zip(&b1)
+                        .map(|(p, q)| (p - q).powi(2))
+                        .sum::<f64>();
                     assert!(res.sqrt() <= 1e-7 * r0);
                     return k;
                 }
                 apply(&r, &mut z);
                 let rz_new = dot(&r, &z);
-                p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + rz_new / rz * *p);
+                p.iter_mut()
+                    .zip(&z)
+                    .for_each(|(p, z)| *p = z + rz_new / rz * *p);
                 rz = rz_new;
             }
             usize::MAX
@@ -672,7 +698,10 @@ mod tests {
                 set::<3>(z, i, &(d * get::<3>(r, i)));
             }
         });
-        assert!(with_amg <= 30 && 4 * with_amg < with_jacobi, "{with_amg} vs {with_jacobi}");
+        assert!(
+            with_amg <= 30 && 4 * with_amg < with_jacobi,
+            "{with_amg} vs {with_jacobi}"
+        );
     }
 
     #[test]

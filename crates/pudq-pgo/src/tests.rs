@@ -281,13 +281,20 @@ fn rigid_motions_leave_every_residual_unchanged() {
         let g0 = Pudq::exp(&v);
         let moved: Vec<Pudq> = x.iter().map(|xv| g0.compose(xv)).collect();
         let (r0, r1) = (p.residuals(&x), p.residuals(&moved));
-        let worst = r0.iter().zip(&r1).map(|(a, b)| (a - b).abs().max()).fold(0.0, f64::max);
+        let worst = r0
+            .iter()
+            .zip(&r1)
+            .map(|(a, b)| (a - b).abs().max())
+            .fold(0.0, f64::max);
         assert!(worst < 1e-12, "generator {c}: {worst}");
         // And the tangent of that step at x_v is h times the rigid block's column.
         for (vtx, xv) in x.iter().enumerate().skip(1) {
             let f = p.free[vtx].unwrap();
             let d = xv.tangent_basis().transpose() * (moved[vtx].0 - xv.0) / h;
-            assert!((d - p.rigid[f].column(c)).abs().max() < 1e-5, "vertex {vtx}");
+            assert!(
+                (d - p.rigid[f].column(c)).abs().max() < 1e-5,
+                "vertex {vtx}"
+            );
         }
     }
 }
@@ -308,7 +315,10 @@ fn amg_preconditioner_reaches_the_cholesky_optimum_on_a_published_file() {
     let (amg, chol) = (run(Preconditioner::Amg), run(Preconditioner::Cholesky));
     assert_eq!(amg.report.stop, rtr::StopReason::GradientTolerance);
     let levels = amg.amg_levels.expect("a hierarchy");
-    assert!(levels.len() >= 3 && levels[0].0 == g.num_vertices() - 1, "{levels:?}");
+    assert!(
+        levels.len() >= 3 && levels[0].0 == g.num_vertices() - 1,
+        "{levels:?}"
+    );
     let rel = (amg.report.cost - chol.report.cost).abs() / chol.report.cost;
     assert!(rel < 1e-12, "{} vs {}", amg.report.cost, chol.report.cost);
 }
