@@ -14,7 +14,7 @@ type Block<const B: usize> = SMatrix<f64, B, B>;
 type Vec3<const B: usize> = SVector<f64, B>;
 
 /// A block-sparse matrix (block CSR) of `B x B` blocks.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Bsr<const B: usize> {
     rows: usize,
     cols: usize,
@@ -117,16 +117,17 @@ impl<const B: usize> Bsr<B> {
     /// `y = self x`.
     pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
-            let mut s = Vec3::<B>::zeros();
+            let mut s = [0.0; B];
             for (j, m) in self.row(i) {
-                s += m * get::<B>(x, j);
+                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
             }
-            set::<B>(y, i, &s);
+            y[B * i..B * i + B].copy_from_slice(&s);
         }
     }
 
-    /// The transpose (a counting sort by column keeps each row's columns sorted).
-    fn transpose(&self) -> Self {
+    /// The transpose (a counting sort by column keeps each row's columns sorted), and the position
+    /// in it of each stored block of `self`.
+    fn transpose(&self) -> (Self, Vec<usize>) {
         let mut ptr = vec![0; self.cols + 1];
         for &j in &self.col {
             ptr[j + 1] += 1;
@@ -137,19 +138,44 @@ impl<const B: usize> Bsr<B> {
         let mut next = ptr.clone();
         let mut col = vec![0; self.col.len()];
         let mut val = vec![Block::<B>::zeros(); self.col.len()];
+        let mut map = Vec::with_capacity(self.col.len());
         for i in 0..self.rows {
             for (j, m) in self.row(i) {
                 col[next[j]] = i;
                 val[next[j]] = m.transpose();
+                map.push(next[j]);
                 next[j] += 1;
             }
         }
-        Bsr {
+        let t = Bsr {
             rows: self.cols,
             cols: self.rows,
             ptr,
             col,
             val,
+        };
+        (t, map)
+    }
+
+    /// The values of `self * other` into `out`, which holds the pattern of that product (from
+    /// [`Bsr::matmul`]); `slot` is scratch, all `usize::MAX` between calls. The same summation
+    /// order as `matmul`.
+    fn matmul_values(&self, other: &Self, out: &mut Self, slot: &mut Vec<usize>) {
+        slot.resize(other.cols.max(slot.len()), usize::MAX);
+        for i in 0..self.rows {
+            let r = out.ptr[i]..out.ptr[i + 1];
+            for k in r.clone() {
+                slot[out.col[k]] = k;
+                out.val[k] = Block::<B>::zeros();
+            }
+            for (k, a) in self.row(i) {
+                for (j, b) in other.row(k) {
+                    out.val[slot[j]] += a * b;
+                }
+            }
+            for k in r {
+                slot[out.col[k]] = usize::MAX;
+            }
         }
     }
 
@@ -170,11 +196,10 @@ impl<const B: usize> Bsr<B> {
                 for (j, b) in other.row(k) {
                     if slot[j] == usize::MAX {
                         slot[j] = 0;
-                        acc[j] = a * b;
+                        acc[j] = Block::<B>::zeros();
                         touched.push(j);
-                    } else {
-                        acc[j] += a * b;
                     }
+                    acc[j] += a * b;
                 }
             }
             touched.sort_unstable();
@@ -202,6 +227,18 @@ impl<const B: usize> Bsr<B> {
                     .map_or(Block::<B>::zeros(), |(_, m)| *m)
             })
             .collect()
+    }
+}
+
+/// `s += sign * m x` for one block (column-major loops the compiler unrolls for a constant `B`).
+#[inline(always)]
+fn mul_add<const B: usize>(s: &mut [f64; B], m: &Block<B>, x: &[f64], sign: f64) {
+    let m = m.as_slice();
+    for c in 0..B {
+        let xc = sign * x[c];
+        for r in 0..B {
+            s[r] += m[c * B + r] * xc;
+        }
     }
 }
 
@@ -241,6 +278,13 @@ struct Level<const B: usize> {
     dinv: Vec<Block<B>>,
     p: Bsr<B>,
     r: Bsr<B>,
+    /// What [`Amg::rebuild`] keeps: the aggregate of each block row, the estimate of
+    /// `rho(D^-1 A)`, the pattern of `A P`, and the position in `r` of each block of `p`.
+    agg: Vec<usize>,
+    naggs: usize,
+    rho: f64,
+    ap: Bsr<B>,
+    transpose: Vec<usize>,
 }
 
 /// A smoothed-aggregation hierarchy: apply it with [`Amg::vcycle`].
@@ -269,18 +313,21 @@ impl<const B: usize> Amg<B> {
             let (pt, coarse_null) = tentative(&agg, naggs, &null)?;
             let rho = spectral_radius(&a, &dinv);
             let mut p = a.matmul(&pt);
-            let w = settings.omega / rho;
-            for i in 0..p.rows {
-                let d = dinv[i];
-                let (c0, t) = (agg[i], pt.val[i]);
-                for k in p.ptr[i]..p.ptr[i + 1] {
-                    let m = (d * p.val[k]) * (-w);
-                    p.val[k] = if p.col[k] == c0 { t + m } else { m };
-                }
-            }
-            let r = p.transpose();
-            let coarse = r.matmul(&a.matmul(&p));
-            levels.push(Level { a, dinv, p, r });
+            smooth(&mut p, &pt, &dinv, settings.omega / rho);
+            let (r, transpose) = p.transpose();
+            let ap = a.matmul(&p);
+            let coarse = r.matmul(&ap);
+            levels.push(Level {
+                a,
+                dinv,
+                p,
+                r,
+                agg,
+                naggs,
+                rho,
+                ap,
+                transpose,
+            });
             a = coarse;
             null = coarse_null;
         }
@@ -298,6 +345,41 @@ impl<const B: usize> Amg<B> {
             settings,
             work: std::sync::Mutex::new(work),
         })
+    }
+
+    /// Recomputes the hierarchy for a new matrix `a` with the pattern of the one it was built for,
+    /// and a new near-null space: the aggregates, the patterns of every product and the
+    /// spectral-radius estimates are kept, so only values are computed (no allocation of the
+    /// large products, no power iteration).
+    pub fn rebuild(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<(), String> {
+        let fine = self.levels.first().map_or(&self.coarse_a, |l| &l.a);
+        if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
+            return Err("the matrix pattern differs from the hierarchy's".into());
+        }
+        let (mut a, mut null) = (a, null);
+        let mut slot = Vec::new();
+        for l in 0..self.levels.len() {
+            let mut next = match self.levels.get_mut(l + 1) {
+                Some(below) => std::mem::take(&mut below.a),
+                None => std::mem::take(&mut self.coarse_a),
+            };
+            let lev = &mut self.levels[l];
+            lev.dinv = inverse_diagonal(&a)?;
+            let (pt, coarse_null) = tentative(&lev.agg, lev.naggs, &null)?;
+            a.matmul_values(&pt, &mut lev.p, &mut slot);
+            smooth(&mut lev.p, &pt, &lev.dinv, self.settings.omega / lev.rho);
+            for (k, &t) in lev.transpose.iter().enumerate() {
+                lev.r.val[t] = lev.p.val[k].transpose();
+            }
+            a.matmul_values(&lev.p, &mut lev.ap, &mut slot);
+            lev.r.matmul_values(&lev.ap, &mut next, &mut slot);
+            lev.a = a;
+            a = next;
+            null = coarse_null;
+        }
+        self.coarse = dense_cholesky(&a)?;
+        self.coarse_a = a;
+        Ok(())
     }
 
     /// Block rows and stored blocks of each level, finest first (the coarsest is solved densely).
@@ -381,6 +463,18 @@ impl Work {
     }
 }
 
+/// `P = (I - w D^-1 A) P_t` in place, where `p` holds `A P_t` (whose pattern contains `P_t`'s: one
+/// block per row, in the aggregate's column).
+fn smooth<const B: usize>(p: &mut Bsr<B>, pt: &Bsr<B>, dinv: &[Block<B>], w: f64) {
+    for (i, d) in dinv.iter().enumerate() {
+        let (c0, t) = (pt.col[i], pt.val[i]);
+        for k in p.ptr[i]..p.ptr[i + 1] {
+            let m = (d * p.val[k]) * (-w);
+            p.val[k] = if p.col[k] == c0 { t + m } else { m };
+        }
+    }
+}
+
 /// The inverses of the diagonal blocks.
 fn inverse_diagonal<const B: usize>(a: &Bsr<B>) -> Result<Vec<Block<B>>, String> {
     a.diagonal()
@@ -418,13 +512,16 @@ fn gauss_seidel<const B: usize>(
     reverse: bool,
 ) {
     let mut visit = |i: usize| {
-        let mut s = get::<B>(b, i);
+        let mut s = [0.0; B];
+        s.copy_from_slice(&b[B * i..B * i + B]);
         for (j, m) in a.row(i) {
             if j != i {
-                s -= m * get::<B>(x, j);
+                mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
             }
         }
-        set::<B>(x, i, &(dinv[i] * s));
+        let mut y = [0.0; B];
+        mul_add(&mut y, &dinv[i], &s, 1.0);
+        x[B * i..B * i + B].copy_from_slice(&y);
     };
     if reverse {
         (0..a.rows).rev().for_each(&mut visit);
@@ -610,7 +707,7 @@ mod tests {
         let (a, b) = (sparse(7, 5), sparse(5, 4));
         let err = |x: DMatrix<f64>, y: DMatrix<f64>| (x - y).abs().max();
         assert!(err(dense(&a.matmul(&b)), dense(&a) * dense(&b)) < 1e-12);
-        assert!(err(dense(&a.transpose()), dense(&a).transpose()) < 1e-15);
+        assert!(err(dense(&a.transpose().0), dense(&a).transpose()) < 1e-15);
         let x: Vec<f64> = (0..15).map(|k| (k as f64).sin()).collect();
         let mut y = vec![0.0; 21];
         a.mul_vec(&x, &mut y);
@@ -702,6 +799,33 @@ mod tests {
             with_amg <= 30 && 4 * with_amg < with_jacobi,
             "{with_amg} vs {with_jacobi}"
         );
+    }
+
+    #[test]
+    fn rebuild_reuses_the_structure_and_matches_a_fresh_hierarchy() {
+        let mut rng = StdRng::seed_from_u64(4);
+        let a = grid(30, &mut rng);
+        let null = vec![Matrix3::identity(); a.rows()];
+        let mut h = Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap();
+        let n = 3 * a.rows();
+        let b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut v1, mut v2) = (vec![0.0; n], vec![0.0; n]);
+        h.vcycle(&b, &mut v1);
+        // Twice the matrix (same D^-1 A, so the same prolongators): half the V-cycle.
+        let mut a2 = a.clone();
+        a2.val.iter_mut().for_each(|m| *m *= 2.0);
+        h.rebuild(a2, null.clone()).unwrap();
+        h.vcycle(&b, &mut v2);
+        let worst = v1
+            .iter()
+            .zip(&v2)
+            .map(|(p, q)| (p - 2.0 * q).abs())
+            .fold(0.0, f64::max);
+        let scale = v1.iter().map(|p| p.abs()).fold(0.0, f64::max);
+        assert!(worst <= 1e-12 * scale, "{worst} vs {scale}");
+        let other = grid(31, &mut rng);
+        let err = h.rebuild(other, vec![Matrix3::identity(); 31 * 31]);
+        assert!(err.is_err());
     }
 
     #[test]

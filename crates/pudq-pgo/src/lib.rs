@@ -449,9 +449,11 @@ impl PudqPgo {
         }
     }
 
-    /// Rebuilds the multigrid hierarchy at the current point: the variation of the near-null space
-    /// with the poses makes a lagged hierarchy a poor preconditioner (measured: 172 instead of 52
-    /// tCG steps at 10^5 poses when the prolongators of the first point are kept).
+    /// Recomputes the multigrid hierarchy at the current point (its structure, built at the first
+    /// point, is kept: [`Amg::rebuild`]). A lagged hierarchy is a poor preconditioner, because the
+    /// near-null space moves with the poses (measured at 10^5: 172 instead of 60 tCG steps with the
+    /// first point's prolongators; at 10^6 stale coarse levels on boundary steps give rho -1.5 and
+    /// the radius collapses).
     fn build_amg(&mut self) {
         let mut m = self.amg_matrix.take().unwrap_or_else(|| {
             let mut pairs = Vec::new();
@@ -479,9 +481,12 @@ impl PudqPgo {
                 a.add(ji, &hij.transpose());
             },
         );
-        let built = Amg::new(m.a.clone(), self.rigid.clone(), self.amg_settings);
-        self.amg_matrix = Some(m);
         self.factorizations += 1;
+        let built = match self.amg.take() {
+            Some(mut h) => h.rebuild(m.a.clone(), self.rigid.clone()).map(|_| h),
+            None => Amg::new(m.a.clone(), self.rigid.clone(), self.amg_settings),
+        };
+        self.amg_matrix = Some(m);
         match built {
             Ok(h) => self.amg = Some(h),
             Err(_) => {
