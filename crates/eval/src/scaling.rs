@@ -22,13 +22,17 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Arguments of `pgo scaling`.
+/// The scaling study's name for `pgo solve --solver pudq-rtr --preconditioner amg`.
+const PUDQ_AMG: &str = "pudq-rtr-amg";
+
 #[derive(Args)]
 pub(crate) struct ScalingArgs {
     /// Comma-separated sizes (poses).
     #[arg(long, value_delimiter = ',', default_values_t = [1_000usize, 10_000, 100_000, 1_000_000])]
     sizes: Vec<usize>,
-    /// Comma-separated solvers (`chordal`: the initialization alone).
-    #[arg(long, value_delimiter = ',', default_values_t = ["chordal".to_string(), "pudq-rtr".to_string(), "lm-se2".to_string(), "sesync".to_string(), "cpl-sync".to_string()])]
+    /// Comma-separated solvers (`chordal`: the initialization alone; `pudq-rtr-amg`: PUDQ-RTR with
+    /// the multigrid preconditioner).
+    #[arg(long, value_delimiter = ',', default_values_t = ["chordal".to_string(), "pudq-rtr".to_string(), PUDQ_AMG.to_string(), "lm-se2".to_string(), "sesync".to_string(), "cpl-sync".to_string()])]
     solvers: Vec<String>,
     /// Noise level of the generated trials.
     #[arg(long, default_value_t = 3.2e-4)]
@@ -226,7 +230,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
         return Err(format!("--sizes {n}: a pose graph needs at least 2 poses").into());
     }
     for s in &a.solvers {
-        if s != "chordal" {
+        if s != "chordal" && s != PUDQ_AMG {
             crate::solve::parse_solver(s)?;
         }
     }
@@ -296,7 +300,13 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                         .arg("--output")
                         .arg(&out_file);
                 } else {
-                    cmd.args(["solve", "--solver", solver, "--input"])
+                    match solver.as_str() {
+                        PUDQ_AMG => {
+                            cmd.args(["solve", "--solver", "pudq-rtr", "--preconditioner", "amg"])
+                        }
+                        _ => cmd.args(["solve", "--solver", solver]),
+                    };
+                    cmd.arg("--input")
                         .arg(&trial)
                         .arg("--truth")
                         .arg(&truth)

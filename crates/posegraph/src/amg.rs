@@ -170,7 +170,7 @@ impl<const B: usize> Bsr<B> {
             }
             for (k, a) in self.row(i) {
                 for (j, b) in other.row(k) {
-                    out.val[slot[j]] += a * b;
+                    mul_add_block(&mut out.val[slot[j]], a, b);
                 }
             }
             for k in r {
@@ -199,7 +199,7 @@ impl<const B: usize> Bsr<B> {
                         acc[j] = Block::<B>::zeros();
                         touched.push(j);
                     }
-                    acc[j] += a * b;
+                    mul_add_block(&mut acc[j], a, b);
                 }
             }
             touched.sort_unstable();
@@ -238,6 +238,20 @@ fn mul_add<const B: usize>(s: &mut [f64; B], m: &Block<B>, x: &[f64], sign: f64)
         let xc = sign * x[c];
         for r in 0..B {
             s[r] += m[c * B + r] * xc;
+        }
+    }
+}
+
+/// `c += a b` for blocks (column-major loops, unrolled for a constant `B`).
+#[inline(always)]
+fn mul_add_block<const B: usize>(c: &mut Block<B>, a: &Block<B>, b: &Block<B>) {
+    let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_mut_slice());
+    for j in 0..B {
+        for k in 0..B {
+            let bkj = b[j * B + k];
+            for i in 0..B {
+                c[j * B + i] += a[k * B + i] * bkj;
+            }
         }
     }
 }
@@ -301,6 +315,15 @@ impl<const B: usize> Amg<B> {
     /// Builds the hierarchy of `a` with near-null space `null` (per block row, `B` columns).
     /// Errors when a diagonal block or the coarsest matrix is not positive definite.
     pub fn new(a: Bsr<B>, null: Vec<Block<B>>, settings: AmgSettings) -> Result<Self, String> {
+        if settings.sweeps == 0 || !(settings.omega > 0.0 && settings.omega < 2.0) {
+            return Err(format!(
+                "AMG settings: sweeps must be >= 1 and omega in (0, 2), got {} and {}",
+                settings.sweeps, settings.omega
+            ));
+        }
+        if null.len() != a.rows() || a.rows() != a.cols {
+            return Err("AMG: a square matrix and one near-null-space block per row".into());
+        }
         let mut levels = Vec::new();
         let mut a = a;
         let mut null = null;
@@ -351,12 +374,15 @@ impl<const B: usize> Amg<B> {
     /// and a new near-null space: the aggregates, the patterns of every product and the
     /// spectral-radius estimates are kept, so only values are computed (no allocation of the
     /// large products, no power iteration).
-    pub fn rebuild(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<(), String> {
+    ///
+    /// `a` is swapped in: afterwards it holds the previous finest matrix, a buffer of the same
+    /// pattern for the next one.
+    pub fn rebuild(&mut self, a: &mut Bsr<B>, null: Vec<Block<B>>) -> Result<(), String> {
         let fine = self.levels.first().map_or(&self.coarse_a, |l| &l.a);
         if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
             return Err("the matrix pattern differs from the hierarchy's".into());
         }
-        let (mut a, mut null) = (a, null);
+        let (mut a, mut null, given) = (std::mem::take(a), null, a);
         let mut slot = Vec::new();
         for l in 0..self.levels.len() {
             let mut next = match self.levels.get_mut(l + 1) {
@@ -373,12 +399,18 @@ impl<const B: usize> Amg<B> {
             }
             a.matmul_values(&lev.p, &mut lev.ap, &mut slot);
             lev.r.matmul_values(&lev.ap, &mut next, &mut slot);
-            lev.a = a;
+            let previous = std::mem::replace(&mut lev.a, a);
+            if l == 0 {
+                *given = previous;
+            }
             a = next;
             null = coarse_null;
         }
         self.coarse = dense_cholesky(&a)?;
-        self.coarse_a = a;
+        let previous = std::mem::replace(&mut self.coarse_a, a);
+        if self.levels.is_empty() {
+            *given = previous;
+        }
         Ok(())
     }
 
@@ -814,8 +846,12 @@ mod tests {
         // Twice the matrix (same D^-1 A, so the same prolongators): half the V-cycle.
         let mut a2 = a.clone();
         a2.val.iter_mut().for_each(|m| *m *= 2.0);
-        h.rebuild(a2, null.clone()).unwrap();
+        h.rebuild(&mut a2, null.clone()).unwrap();
         h.vcycle(&b, &mut v2);
+        assert!(
+            a2.val.iter().zip(&a.val).all(|(p, q)| p == q),
+            "the old matrix comes back"
+        );
         let worst = v1
             .iter()
             .zip(&v2)
@@ -823,8 +859,8 @@ mod tests {
             .fold(0.0, f64::max);
         let scale = v1.iter().map(|p| p.abs()).fold(0.0, f64::max);
         assert!(worst <= 1e-12 * scale, "{worst} vs {scale}");
-        let other = grid(31, &mut rng);
-        let err = h.rebuild(other, vec![Matrix3::identity(); 31 * 31]);
+        let mut other = grid(31, &mut rng);
+        let err = h.rebuild(&mut other, vec![Matrix3::identity(); 31 * 31]);
         assert!(err.is_err());
     }
 
@@ -836,6 +872,12 @@ mod tests {
         let d5 = (a.ptr[5]..a.ptr[6]).find(|&k| a.col[k] == 5).unwrap();
         a.val[d5] = -Matrix3::identity();
         assert!(Amg::new(a, null.clone(), AmgSettings::default()).is_err());
+        let bad = AmgSettings {
+            sweeps: 0,
+            ..Default::default()
+        };
+        assert!(Amg::new(grid(3, &mut rng), null[..9].to_vec(), bad).is_err());
+        assert!(Amg::new(grid(3, &mut rng), null[..8].to_vec(), AmgSettings::default()).is_err());
         let small = grid(3, &mut rng);
         let mut flipped = small.clone();
         flipped.val.iter_mut().for_each(|m| *m = -*m);

@@ -483,8 +483,14 @@ impl PudqPgo {
         );
         self.factorizations += 1;
         let built = match self.amg.take() {
-            Some(mut h) => h.rebuild(m.a.clone(), self.rigid.clone()).map(|_| h),
-            None => Amg::new(m.a.clone(), self.rigid.clone(), self.amg_settings),
+            Some(mut h) => h
+                .rebuild(&mut m.a, std::mem::take(&mut self.rigid))
+                .map(|_| h),
+            None => Amg::new(
+                m.a.clone(),
+                std::mem::take(&mut self.rigid),
+                self.amg_settings,
+            ),
         };
         self.amg_matrix = Some(m);
         match built {
