@@ -478,6 +478,53 @@ impl<const B: usize> Amg<B> {
     }
 }
 
+/// Preconditioned conjugate gradients on the SPD system `a x = b` from `x = 0`, until
+/// `||b - a x|| <= rel_tol ||b||`; returns the iterations, or an error when `a` or the
+/// preconditioner is not positive definite along an iterate or `max_iter` steps do not suffice.
+pub fn pcg<const B: usize>(
+    a: &Bsr<B>,
+    precondition: impl Fn(&[f64], &mut [f64]),
+    b: &[f64],
+    x: &mut [f64],
+    rel_tol: f64,
+    max_iter: usize,
+) -> Result<usize, String> {
+    let n = b.len();
+    let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
+    x.iter_mut().for_each(|v| *v = 0.0);
+    let target = rel_tol * dot(b, b).sqrt();
+    let (mut r, mut z, mut q) = (b.to_vec(), vec![0.0; n], vec![0.0; n]);
+    if dot(&r, &r).sqrt() <= target {
+        return Ok(0);
+    }
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    for k in 1..=max_iter {
+        a.mul_vec(&p, &mut q);
+        let pq = dot(&p, &q);
+        if !(pq > 0.0 && rz > 0.0 && pq.is_finite()) {
+            return Err(format!(
+                "CG: the matrix is not positive definite (step {k})"
+            ));
+        }
+        let alpha = rz / pq;
+        x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
+        r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
+        if dot(&r, &r).sqrt() <= target {
+            return Ok(k);
+        }
+        precondition(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
+        rz = rz_new;
+    }
+    Err(format!(
+        "CG did not reach a relative residual of {rel_tol:e} in {max_iter} steps"
+    ))
+}
+
 /// Vectors of one level of a V-cycle: right-hand side, iterate, residual.
 struct Work {
     b: Vec<f64>,
@@ -789,44 +836,31 @@ mod tests {
         assert!(dot(&v1, &b1) > 0.0 && dot(&v2, &b2) > 0.0);
         // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
         let jacobi = inverse_diagonal(&a).unwrap();
-        let pcg = |apply: &dyn Fn(&[f64], &mut [f64])| {
-            let (mut x, mut r, mut z, mut q) =
-                (vec![0.0; n], b1.clone(), vec![0.0; n], vec![0.0; n]);
-            apply(&r, &mut z);
-            let mut p = z.clone();
-            let mut rz = dot(&r, &z);
-            let r0 = dot(&r, &r).sqrt();
-            for k in 1..=2000 {
-                a.mul_vec(&p, &mut q);
-                let alpha = rz / dot(&p, &q);
-                x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
-                r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
-                if dot(&r, &r).sqrt() <= 1e-8 * r0 {
-                    let mut ax = vec![0.0; n];
-                    a.mul_vec(&x, &mut ax);
-                    let res = ax
-                        .iter()
-                        .zip(&b1)
-                        .map(|(p, q)| (p - q).powi(2))
-                        .sum::<f64>();
-                    assert!(res.sqrt() <= 1e-7 * r0);
-                    return k;
+        let mut x = vec![0.0; n];
+        let with_amg = pcg(&a, |r, z| amg.vcycle(r, z), &b1, &mut x, 1e-8, 2000).unwrap();
+        let mut ax = vec![0.0; n];
+        a.mul_vec(&x, &mut ax);
+        let res = ax
+            .iter()
+            .zip(&b1)
+            .map(|(p, q)| (p - q).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(res <= 1e-8 * dot(&b1, &b1).sqrt() * (1.0 + 1e-6));
+        let with_jacobi = pcg(
+            &a,
+            |r, z| {
+                for (i, d) in jacobi.iter().enumerate() {
+                    set::<3>(z, i, &(d * get::<3>(r, i)));
                 }
-                apply(&r, &mut z);
-                let rz_new = dot(&r, &z);
-                p.iter_mut()
-                    .zip(&z)
-                    .for_each(|(p, z)| *p = z + rz_new / rz * *p);
-                rz = rz_new;
-            }
-            usize::MAX
-        };
-        let with_amg = pcg(&|r, z| amg.vcycle(r, z));
-        let with_jacobi = pcg(&|r, z| {
-            for (i, d) in jacobi.iter().enumerate() {
-                set::<3>(z, i, &(d * get::<3>(r, i)));
-            }
-        });
+            },
+            &b1,
+            &mut x,
+            1e-8,
+            2000,
+        )
+        .unwrap();
+        assert!(pcg(&a, |r, z| z.copy_from_slice(r), &b1, &mut x, 1e-8, 3).is_err());
         assert!(
             with_amg <= 30 && 4 * with_amg < with_jacobi,
             "{with_amg} vs {with_jacobi}"
@@ -877,7 +911,14 @@ mod tests {
             ..Default::default()
         };
         assert!(Amg::new(grid(3, &mut rng), null[..9].to_vec(), bad).is_err());
-        assert!(Amg::new(grid(3, &mut rng), null[..8].to_vec(), AmgSettings::default()).is_err());
+        assert!(
+            Amg::new(
+                grid(3, &mut rng),
+                null[..8].to_vec(),
+                AmgSettings::default()
+            )
+            .is_err()
+        );
         let small = grid(3, &mut rng);
         let mut flipped = small.clone();
         flipped.val.iter_mut().for_each(|m| *m = -*m);
