@@ -375,14 +375,15 @@ impl<const B: usize> Amg<B> {
     /// spectral-radius estimates are kept, so only values are computed (no allocation of the
     /// large products, no power iteration).
     ///
-    /// `a` is swapped in: afterwards it holds the previous finest matrix, a buffer of the same
-    /// pattern for the next one.
-    pub fn rebuild(&mut self, a: &mut Bsr<B>, null: Vec<Block<B>>) -> Result<(), String> {
+    /// Returns the previous finest matrix (a buffer of the same pattern for the next call). After
+    /// an error the hierarchy must not be used.
+    pub fn rebuild(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
         let fine = self.levels.first().map_or(&self.coarse_a, |l| &l.a);
         if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
             return Err("the matrix pattern differs from the hierarchy's".into());
         }
-        let (mut a, mut null, given) = (std::mem::take(a), null, a);
+        let (mut a, mut null) = (a, null);
+        let mut given = None;
         let mut slot = Vec::new();
         for l in 0..self.levels.len() {
             let mut next = match self.levels.get_mut(l + 1) {
@@ -401,17 +402,14 @@ impl<const B: usize> Amg<B> {
             lev.r.matmul_values(&lev.ap, &mut next, &mut slot);
             let previous = std::mem::replace(&mut lev.a, a);
             if l == 0 {
-                *given = previous;
+                given = Some(previous);
             }
             a = next;
             null = coarse_null;
         }
         self.coarse = dense_cholesky(&a)?;
         let previous = std::mem::replace(&mut self.coarse_a, a);
-        if self.levels.is_empty() {
-            *given = previous;
-        }
-        Ok(())
+        Ok(given.unwrap_or(previous))
     }
 
     /// Block rows and stored blocks of each level, finest first (the coarsest is solved densely).
@@ -880,10 +878,10 @@ mod tests {
         // Twice the matrix (same D^-1 A, so the same prolongators): half the V-cycle.
         let mut a2 = a.clone();
         a2.val.iter_mut().for_each(|m| *m *= 2.0);
-        h.rebuild(&mut a2, null.clone()).unwrap();
+        let old = h.rebuild(a2, null.clone()).unwrap();
         h.vcycle(&b, &mut v2);
         assert!(
-            a2.val.iter().zip(&a.val).all(|(p, q)| p == q),
+            old.val.iter().zip(&a.val).all(|(p, q)| p == q),
             "the old matrix comes back"
         );
         let worst = v1
@@ -893,8 +891,8 @@ mod tests {
             .fold(0.0, f64::max);
         let scale = v1.iter().map(|p| p.abs()).fold(0.0, f64::max);
         assert!(worst <= 1e-12 * scale, "{worst} vs {scale}");
-        let mut other = grid(31, &mut rng);
-        let err = h.rebuild(&mut other, vec![Matrix3::identity(); 31 * 31]);
+        let other = grid(31, &mut rng);
+        let err = h.rebuild(other, vec![Matrix3::identity(); 31 * 31]);
         assert!(err.is_err());
     }
 

@@ -482,20 +482,25 @@ impl PudqPgo {
             },
         );
         self.factorizations += 1;
+        let rigid = std::mem::take(&mut self.rigid);
         let built = match self.amg.take() {
-            Some(mut h) => h
-                .rebuild(&mut m.a, std::mem::take(&mut self.rigid))
-                .map(|_| h),
-            None => Amg::new(
-                m.a.clone(),
-                std::mem::take(&mut self.rigid),
-                self.amg_settings,
-            ),
+            // The matrix moves into the hierarchy and its predecessor comes back as the buffer.
+            Some(mut h) => h.rebuild(std::mem::take(&mut m.a), rigid).map(|old| {
+                m.a = old;
+                h
+            }),
+            None => Amg::new(m.a.clone(), rigid, self.amg_settings),
         };
-        self.amg_matrix = Some(m);
         match built {
-            Ok(h) => self.amg = Some(h),
+            Ok(h) => {
+                self.amg = Some(h);
+                self.amg_matrix = Some(m);
+            }
             Err(_) => {
+                // After a failed rebuild the buffer is gone: the pattern is made again next time.
+                if m.a.rows() == self.num_free {
+                    self.amg_matrix = Some(m);
+                }
                 self.amg = None;
                 self.cholesky_failures += 1;
                 self.build_jacobi();
