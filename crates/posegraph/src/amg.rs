@@ -271,7 +271,8 @@ fn set<const B: usize>(x: &mut [f64], i: usize, v: &Vec3<B>) {
 pub struct AmgSettings {
     /// Block rows from which the coarsest level is solved densely.
     pub coarse_blocks: usize,
-    /// Gauss-Seidel sweeps before and after each coarse correction.
+    /// Gauss-Seidel sweeps before and after each coarse correction (2: measured at 10^6, solve
+    /// 147-152 s with 1, 131.6 s with 2, 144.7 s with 3).
     pub sweeps: usize,
     /// Damping `omega / rho(D^-1 A)` of the prolongator smoothing; `omega = 4/3` is the classic.
     pub omega: f64,
@@ -281,7 +282,7 @@ impl Default for AmgSettings {
     fn default() -> Self {
         AmgSettings {
             coarse_blocks: 100,
-            sweeps: 1,
+            sweeps: 2,
             omega: 4.0 / 3.0,
         }
     }
