@@ -1,7 +1,8 @@
 //! Large maps: a constant-density city of 10^5 poses (`PGO_BENCH_LARGE_N` overrides the size; CI
 //! does not run benchmarks). The Gauss-Newton factorization of PUDQ-RTR at the chordal estimate
 //! (the symbolic analysis, whose METIS ordering the process caches after the first sample, and one
-//! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate.
+//! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate; the same for
+//! the multigrid preconditioner (one recomputation of the hierarchy, one V-cycle, one solve).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pudq_pgo::{InformationModel, PgoSettings, Preconditioner, PudqPgo};
@@ -56,6 +57,29 @@ fn large(c: &mut Criterion) {
     };
     group.bench_function("pudq-rtr solve from chordal", |b| {
         b.iter(|| pudq_pgo::solve(&g, black_box(&init), &s, &mut rtr::Silent).unwrap())
+    });
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    p.linearize(&x, &mut grad);
+    p.prepare_model();
+    group.bench_function(
+        "amg: linearization + recomputation of the hierarchy (structure kept)",
+        |b| {
+            b.iter(|| {
+                p.linearize(black_box(&x), &mut grad);
+                p.prepare_model()
+            })
+        },
+    );
+    let mut z = vec![0.0; grad.len()];
+    group.bench_function("amg: one V-cycle", |b| {
+        b.iter(|| p.precondition(black_box(&grad), &mut z))
+    });
+    let s_amg = PgoSettings {
+        preconditioner: Preconditioner::Amg,
+        ..s
+    };
+    group.bench_function("amg: pudq-rtr solve from chordal", |b| {
+        b.iter(|| pudq_pgo::solve(&g, black_box(&init), &s_amg, &mut rtr::Silent).unwrap())
     });
     group.finish();
 }
