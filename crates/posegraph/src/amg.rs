@@ -5,8 +5,10 @@
 //! aggregate's coarse unknowns onto its blocks through the near-null space (for pose graphs the
 //! rigid motions of the whole map), a damped block-Jacobi step smooths it, and the coarse operator
 //! is the Galerkin product `P^T A P`, recursively, down to a dense Cholesky solve. One symmetric
-//! V-cycle (forward block Gauss-Seidel before the coarse correction, backward after) is the
-//! preconditioner: symmetric and positive definite, as preconditioned CG requires.
+//! V-cycle (forward block Gauss-Seidel sweeps before the coarse correction, as many backward after)
+//! is the preconditioner: symmetric and positive definite, as preconditioned CG requires.
+//! [`Amg::rebuild`] recomputes the values for a new matrix of the same pattern on the kept structure.
+//! Measured as PUDQ-RTR's tCG preconditioner: README, "Large maps".
 
 use nalgebra::{DMatrix, SMatrix, SVector};
 
