@@ -13,7 +13,7 @@
 use nalgebra::{DMatrix, SMatrix, SVector};
 
 type Block<const B: usize> = SMatrix<f64, B, B>;
-type Vec3<const B: usize> = SVector<f64, B>;
+type BlockVector<const B: usize> = SVector<f64, B>;
 
 /// A block-sparse matrix (block CSR) of `B x B` blocks.
 #[derive(Clone, Debug, Default)]
@@ -259,12 +259,12 @@ fn mul_add_block<const B: usize>(c: &mut Block<B>, a: &Block<B>, b: &Block<B>) {
 }
 
 #[inline]
-fn get<const B: usize>(x: &[f64], i: usize) -> Vec3<B> {
-    Vec3::<B>::from_column_slice(&x[B * i..B * i + B])
+fn get<const B: usize>(x: &[f64], i: usize) -> BlockVector<B> {
+    BlockVector::<B>::from_column_slice(&x[B * i..B * i + B])
 }
 
 #[inline]
-fn set<const B: usize>(x: &mut [f64], i: usize, v: &Vec3<B>) {
+fn set<const B: usize>(x: &mut [f64], i: usize, v: &BlockVector<B>) {
     x[B * i..B * i + B].copy_from_slice(v.as_slice());
 }
 
