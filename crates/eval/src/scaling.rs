@@ -21,10 +21,10 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Arguments of `pgo scaling`.
 /// The scaling study's name for `pgo solve --solver pudq-rtr --preconditioner amg`.
 const PUDQ_AMG: &str = "pudq-rtr-amg";
 
+/// Arguments of `pgo scaling`.
 #[derive(Args)]
 pub(crate) struct ScalingArgs {
     /// Comma-separated sizes (poses).

@@ -160,8 +160,7 @@ impl<const B: usize> Bsr<B> {
     }
 
     /// The values of `self * other` into `out`, which holds the pattern of that product (from
-    /// [`Bsr::matmul`]); `slot` is scratch, all `usize::MAX` between calls. The same summation
-    /// order as `matmul`.
+    /// [`Bsr::product_pattern`]); `slot` is scratch, all `usize::MAX` between calls.
     fn matmul_values(&self, other: &Self, out: &mut Self, slot: &mut Vec<usize>) {
         slot.resize(other.cols.max(slot.len()), usize::MAX);
         for i in 0..self.rows {
@@ -181,37 +180,33 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
-    /// `self * other` (Gustavson's row-by-row product with a dense accumulator; sorted rows keep the
-    /// later products' accesses in memory order).
-    fn matmul(&self, other: &Self) -> Self {
+    /// The pattern of `self * other` (sorted rows keep the later products' accesses in memory
+    /// order), with zero values.
+    fn product_pattern(&self, other: &Self) -> Self {
         assert_eq!(self.cols, other.rows);
         let mut ptr = Vec::with_capacity(self.rows + 1);
         ptr.push(0);
         let mut col = Vec::new();
-        let mut val = Vec::new();
-        let mut slot = vec![usize::MAX; other.cols];
-        let mut acc: Vec<Block<B>> = vec![Block::<B>::zeros(); other.cols];
+        let mut seen = vec![false; other.cols];
         let mut touched = Vec::new();
         for i in 0..self.rows {
             touched.clear();
-            for (k, a) in self.row(i) {
-                for (j, b) in other.row(k) {
-                    if slot[j] == usize::MAX {
-                        slot[j] = 0;
-                        acc[j] = Block::<B>::zeros();
+            for (k, _) in self.row(i) {
+                for (j, _) in other.row(k) {
+                    if !seen[j] {
+                        seen[j] = true;
                         touched.push(j);
                     }
-                    mul_add_block(&mut acc[j], a, b);
                 }
             }
             touched.sort_unstable();
             for &j in &touched {
                 col.push(j);
-                val.push(acc[j]);
-                slot[j] = usize::MAX;
+                seen[j] = false;
             }
             ptr.push(col.len());
         }
+        let val = vec![Block::<B>::zeros(); col.len()];
         Bsr {
             rows: self.rows,
             cols: other.cols,
@@ -219,6 +214,14 @@ impl<const B: usize> Bsr<B> {
             col,
             val,
         }
+    }
+
+    /// `self * other` (Gustavson's row-by-row product).
+    #[cfg(test)]
+    fn matmul(&self, other: &Self) -> Self {
+        let mut out = self.product_pattern(other);
+        self.matmul_values(other, &mut out, &mut Vec::new());
+        out
     }
 
     fn diagonal(&self) -> Vec<Block<B>> {
@@ -304,6 +307,32 @@ struct Level<const B: usize> {
     transpose: Vec<usize>,
 }
 
+impl<const B: usize> Level<B> {
+    /// The values of this level for the matrix `a` with near-null space `null`, on the kept
+    /// structure: the inverse diagonal, the tentative and smoothed prolongators, the restriction,
+    /// and the coarse matrix `P^T A P` into `coarse` (which holds its pattern). Returns the coarse
+    /// near-null space.
+    fn compute(
+        &mut self,
+        a: &Bsr<B>,
+        null: &[Block<B>],
+        omega: f64,
+        coarse: &mut Bsr<B>,
+        slot: &mut Vec<usize>,
+    ) -> Result<Vec<Block<B>>, String> {
+        self.dinv = inverse_diagonal(a)?;
+        let (pt, coarse_null) = tentative(&self.agg, self.naggs, null)?;
+        a.matmul_values(&pt, &mut self.p, slot);
+        smooth(&mut self.p, &pt, &self.dinv, omega / self.rho);
+        for (k, &t) in self.transpose.iter().enumerate() {
+            self.r.val[t] = self.p.val[k].transpose();
+        }
+        a.matmul_values(&self.p, &mut self.ap, slot);
+        self.r.matmul_values(&self.ap, coarse, slot);
+        Ok(coarse_null)
+    }
+}
+
 /// A smoothed-aggregation hierarchy: apply it with [`Amg::vcycle`].
 pub struct Amg<const B: usize> {
     levels: Vec<Level<B>>,
@@ -330,22 +359,21 @@ impl<const B: usize> Amg<B> {
         let mut levels = Vec::new();
         let mut a = a;
         let mut null = null;
+        let mut slot = Vec::new();
         while a.rows() > settings.coarse_blocks {
-            let dinv = inverse_diagonal(&a)?;
             let (agg, naggs) = aggregate(&a);
             if naggs * 10 > a.rows() * 9 {
                 break;
             }
-            let (pt, coarse_null) = tentative(&agg, naggs, &null)?;
-            let rho = spectral_radius(&a, &dinv);
-            let mut p = a.matmul(&pt);
-            smooth(&mut p, &pt, &dinv, settings.omega / rho);
+            // The structure: every product's pattern and the damping's rho; then the values.
+            let p = a.product_pattern(&aggregate_pattern(&agg, naggs));
             let (r, transpose) = p.transpose();
-            let ap = a.matmul(&p);
-            let coarse = r.matmul(&ap);
-            levels.push(Level {
-                a,
-                dinv,
+            let ap = a.product_pattern(&p);
+            let mut coarse = r.product_pattern(&ap);
+            let rho = spectral_radius(&a, &inverse_diagonal(&a)?);
+            let mut level = Level {
+                a: Bsr::default(),
+                dinv: Vec::new(),
                 p,
                 r,
                 agg,
@@ -353,9 +381,11 @@ impl<const B: usize> Amg<B> {
                 rho,
                 ap,
                 transpose,
-            });
+            };
+            null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
+            level.a = a;
+            levels.push(level);
             a = coarse;
-            null = coarse_null;
         }
         let coarse = dense_cholesky(&a)?;
         let work = levels
@@ -394,21 +424,12 @@ impl<const B: usize> Amg<B> {
                 None => std::mem::take(&mut self.coarse_a),
             };
             let lev = &mut self.levels[l];
-            lev.dinv = inverse_diagonal(&a)?;
-            let (pt, coarse_null) = tentative(&lev.agg, lev.naggs, &null)?;
-            a.matmul_values(&pt, &mut lev.p, &mut slot);
-            smooth(&mut lev.p, &pt, &lev.dinv, self.settings.omega / lev.rho);
-            for (k, &t) in lev.transpose.iter().enumerate() {
-                lev.r.val[t] = lev.p.val[k].transpose();
-            }
-            a.matmul_values(&lev.p, &mut lev.ap, &mut slot);
-            lev.r.matmul_values(&lev.ap, &mut next, &mut slot);
+            null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut slot)?;
             let previous = std::mem::replace(&mut lev.a, a);
             if l == 0 {
                 given = Some(previous);
             }
             a = next;
-            null = coarse_null;
         }
         self.coarse = dense_cholesky(&a)?;
         let previous = std::mem::replace(&mut self.coarse_a, a);
@@ -660,7 +681,7 @@ fn tentative<const B: usize>(
     for (i, &g) in agg.iter().enumerate() {
         members[g].push(i);
     }
-    let mut val = vec![Block::<B>::zeros(); agg.len()];
+    let mut pt = aggregate_pattern(agg, naggs);
     let mut coarse = Vec::with_capacity(naggs);
     for m in &members {
         let mut stacked = DMatrix::<f64>::zeros(B * m.len(), B);
@@ -670,7 +691,7 @@ fn tentative<const B: usize>(
         let qr = stacked.qr();
         let (q, r) = (qr.q(), qr.r());
         for (k, &i) in m.iter().enumerate() {
-            val[i] = q.fixed_view::<B, B>(B * k, 0).into_owned();
+            pt.val[i] = q.fixed_view::<B, B>(B * k, 0).into_owned();
         }
         let r = Block::<B>::from_fn(|i, j| r[(i, j)]);
         if r.diagonal().iter().any(|d| d.abs() < 1e-300) {
@@ -678,17 +699,18 @@ fn tentative<const B: usize>(
         }
         coarse.push(r);
     }
-    let ptr = (0..=agg.len()).collect();
-    Ok((
-        Bsr {
-            rows: agg.len(),
-            cols: naggs,
-            ptr,
-            col: agg.to_vec(),
-            val,
-        },
-        coarse,
-    ))
+    Ok((pt, coarse))
+}
+
+/// The pattern of a tentative prolongator: one block per row, in its aggregate's column.
+fn aggregate_pattern<const B: usize>(agg: &[usize], naggs: usize) -> Bsr<B> {
+    Bsr {
+        rows: agg.len(),
+        cols: naggs,
+        ptr: (0..=agg.len()).collect(),
+        col: agg.to_vec(),
+        val: vec![Block::<B>::zeros(); agg.len()],
+    }
 }
 
 /// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.

@@ -181,6 +181,14 @@ pub struct PudqPgo {
     amg_matrix: Option<AmgMatrix>,
 }
 
+/// Where a block of [`PudqPgo::gauss_newton_blocks`] goes: the diagonal of a free vertex, or the
+/// `(i, j)` block of an edge.
+#[derive(Clone, Copy)]
+enum GaussNewtonBlock {
+    Diagonal(usize),
+    Edge(usize),
+}
+
 struct AmgMatrix {
     a: posegraph::amg::Bsr<3>,
     diag: Vec<usize>,
@@ -374,16 +382,14 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn precondition(&self, r: &[f64], out: &mut [f64]) {
-        match (&self.preconditioner, &self.factor) {
-            (Preconditioner::Cholesky, Some(f)) if f.is_valid() => {
+        match (&self.preconditioner, &self.factor, &self.amg) {
+            (Preconditioner::Cholesky, Some(f), _) if f.is_valid() => {
                 out.copy_from_slice(r);
                 f.solve_in_place(out);
             }
-            (Preconditioner::None, _) => out.copy_from_slice(r),
-            (Preconditioner::Amg, _) if self.amg.is_some() => {
-                self.amg.as_ref().expect("checked").vcycle(r, out)
-            }
-            // Jacobi, or Cholesky whose factorization failed at this point.
+            (Preconditioner::None, _, _) => out.copy_from_slice(r),
+            (Preconditioner::Amg, _, Some(h)) => h.vcycle(r, out),
+            // Jacobi, or Cholesky / AMG that failed at this point.
             _ => {
                 for (b, m) in self.jacobi.iter().enumerate() {
                     let y = m * Vector3::new(r[3 * b], r[3 * b + 1], r[3 * b + 2]);
@@ -408,7 +414,11 @@ impl PudqPgo {
     /// The 3x3 diagonal blocks of the Gauss-Newton matrix, per free vertex.
     fn diagonal_blocks(&self) -> Vec<Matrix3<f64>> {
         let mut d = vec![Matrix3::zeros(); self.num_free];
-        self.gauss_newton_blocks(|f, m| d[f] += m, |_, _| {});
+        self.gauss_newton_blocks(|at, m| {
+            if let GaussNewtonBlock::Diagonal(f) = at {
+                d[f] += m;
+            }
+        });
         d
     }
 
@@ -425,27 +435,23 @@ impl PudqPgo {
             .collect();
     }
 
-    /// Calls `diag(free vertex, block)` and `off(edge, block (i, j))` with the Gauss-Newton blocks
-    /// `A^T Omega A`, `B^T Omega B` and `A^T Omega B` of every edge (eqs. 119-121); the off-diagonal
-    /// block only for an edge between two free vertices.
-    fn gauss_newton_blocks(
-        &self,
-        mut diag: impl FnMut(usize, &Matrix3<f64>),
-        mut off: impl FnMut(usize, &Matrix3<f64>),
-    ) {
+    /// Calls `add` with the Gauss-Newton blocks `A^T Omega A`, `B^T Omega B` and `A^T Omega B` of
+    /// every edge (eqs. 119-121), in that order; the off-diagonal block only for an edge between
+    /// two free vertices.
+    fn gauss_newton_blocks(&self, mut add: impl FnMut(GaussNewtonBlock, &Matrix3<f64>)) {
         for (k, e) in self.edges.iter().enumerate() {
             let (ja, jb) = (&self.jac_i[k], &self.jac_j[k]);
             let oa = e.omega * ja;
             let ob = e.omega * jb;
             let (fi, fj) = (self.free[e.i], self.free[e.j]);
             if let Some(f) = fi {
-                diag(f, &(ja.transpose() * oa));
+                add(GaussNewtonBlock::Diagonal(f), &(ja.transpose() * oa));
             }
             if let Some(f) = fj {
-                diag(f, &(jb.transpose() * ob));
+                add(GaussNewtonBlock::Diagonal(f), &(jb.transpose() * ob));
             }
             if fi.is_some() && fj.is_some() {
-                off(k, &(ja.transpose() * ob));
+                add(GaussNewtonBlock::Edge(k), &(ja.transpose() * ob));
             }
         }
     }
@@ -472,16 +478,14 @@ impl PudqPgo {
             AmgMatrix { a, diag, edge }
         });
         m.a.clear();
-        let a = std::cell::RefCell::new(&mut m.a);
-        self.gauss_newton_blocks(
-            |f, d| a.borrow_mut().add(m.diag[f], d),
-            |k, hij| {
+        self.gauss_newton_blocks(|at, block| match at {
+            GaussNewtonBlock::Diagonal(f) => m.a.add(m.diag[f], block),
+            GaussNewtonBlock::Edge(k) => {
                 let (ij, ji) = m.edge[k].expect("an edge between free vertices");
-                let mut a = a.borrow_mut();
-                a.add(ij, hij);
-                a.add(ji, &hij.transpose());
-            },
-        );
+                m.a.add(ij, block);
+                m.a.add(ji, &block.transpose());
+            }
+        });
         self.factorizations += 1;
         let rigid = std::mem::take(&mut self.rigid);
         let built = match self.amg.take() {
@@ -524,15 +528,20 @@ impl PudqPgo {
             return;
         };
         values.clear();
-        let v = std::cell::RefCell::new(&mut values);
-        self.gauss_newton_blocks(
-            |f, d| v.borrow_mut().add(pattern.diagonal(f), d),
-            |k, hij| {
+        self.gauss_newton_blocks(|at, block| match at {
+            GaussNewtonBlock::Diagonal(f) => values.add(pattern.diagonal(f), block),
+            GaussNewtonBlock::Edge(k) => {
                 let (slot, transposed) = self.edge_slots[k].expect("an edge between free vertices");
-                v.borrow_mut()
-                    .add(slot, &if transposed { hij.transpose() } else { *hij });
-            },
-        );
+                values.add(
+                    slot,
+                    &if transposed {
+                        block.transpose()
+                    } else {
+                        *block
+                    },
+                );
+            }
+        });
         let result = match &mut self.factor {
             Some(f) => pattern.refactor(&values, f),
             None => pattern.factor(&values).map(|f| self.factor = Some(f)),
