@@ -171,9 +171,9 @@ fn all_preconditioners_reach_the_same_minimum() {
         Preconditioner::None,
         Preconditioner::Jacobi,
         Preconditioner::Cholesky,
+        Preconditioner::Amg,
     ]
     .into_iter()
-    .chain([Preconditioner::Amg])
     .map(|pre| {
         let r = solve(&g, &init, &s(pre), &mut rtr::Silent).unwrap();
         assert_eq!(r.report.stop, rtr::StopReason::GradientTolerance, "{pre:?}");
