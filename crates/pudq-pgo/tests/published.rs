@@ -17,7 +17,7 @@ const TABLE_I: [(&str, [f64; 5]); 3] = [
     ("city10000", [3.6e-3, 8.5e-3, 2.0e-2, 4.8e-2, 1.2e-1]),
 ];
 
-/// Runs from `init`, checks Lemma 4 (monotone cost over the iterates, up to the rounding guard of rho)
+/// Runs from `init`, checks Lemma 4 (monotone cost over the iterates, up to rounding)
 /// and the stopping criterion; returns the RPE-L against ground truth.
 fn run_and_check(g: &PoseGraph, init: &[pudq::Pose2], truth: &PoseGraph, what: &str) -> f64 {
     let s = PgoSettings::default();
@@ -32,7 +32,7 @@ fn run_and_check(g: &PoseGraph, init: &[pudq::Pose2], truth: &PoseGraph, what: &
     );
     assert!(rep.grad_norm <= s.rtr.grad_tol, "{what}");
     for w in rep.history.windows(2) {
-        let guard = w[0].cost.abs().max(1.0) * f64::EPSILON * s.rtr.rho_regularization;
+        let guard = s.rtr.accepted_increase_bound(w[0].cost, w[1].rho);
         assert!(
             w[1].cost <= w[0].cost + guard,
             "{what}: cost increased at iteration {}",

@@ -104,6 +104,15 @@ pub struct Settings {
     /// rounding level of `f`. manopt uses 1e3; that shift can exceed the predicted decrease on
     /// large-cost problems and make rho accept steps the cost does not confirm. Default `10`.
     pub rho_regularization: f64,
+    /// The cost's rounding band, in units of `eps * max(1, |f|)`: a step whose model decrease and
+    /// cost increase both lie inside it cannot be judged by the cost (the rounding of the residuals
+    /// of 10^4 edges moves `f` by 10-100 `eps |f|`), so it is judged by the gradient instead:
+    /// accepted when `||grad f||` at the trial point is smaller. Without this, iterates whose
+    /// remaining decrease is below the rounding (stiff problems: city10000's |grad| 0.15 is a decrease
+    /// of 3e-11 in 1.6e4) are rejected until the radius collapses, and the solve stalls above
+    /// `grad_tol` depending on the rounding of the factorization. Default `1e3` (manopt's level);
+    /// `0` judges every step by the cost alone.
+    pub rounding_band: f64,
     /// Scale the absolute quantities (`grad_tol`, `delta0`, `delta_max`) to the data, so that
     /// multiplying every information matrix by a constant gives the same iterates (see
     /// [`DataScale`]). Default `None` (the settings are used as given).
@@ -193,12 +202,25 @@ impl Default for Settings {
             time_limit: None,
             rel_decrease_tol: None,
             rho_regularization: 10.0,
+            rounding_band: 1e3,
             data_scale: None,
         }
     }
 }
 
 impl Settings {
+    /// The largest cost increase an accepted step from cost `f` with agreement `rho` can make
+    /// (Lemma 4 up to rounding): the guard of rho when the cost accepted it (`rho > rho_prime`),
+    /// else the rounding band, inside which the gradient accepted it.
+    pub fn accepted_increase_bound(&self, f: f64, rho: f64) -> f64 {
+        let factor = if rho > self.rho_prime {
+            self.rho_regularization
+        } else {
+            self.rounding_band
+        };
+        f.abs().max(1.0) * f64::EPSILON * factor
+    }
+
     /// Checks every parameter's range.
     pub fn validate(&self) -> Result<(), SettingsError> {
         let check = |ok: bool, name, value, why| {
@@ -251,6 +273,12 @@ impl Settings {
             self.rho_regularization >= 0.0,
             "rho_regularization",
             self.rho_regularization,
+            "must be >= 0",
+        )?;
+        check(
+            self.rounding_band >= 0.0,
+            "rounding_band",
+            self.rounding_band,
             "must be >= 0",
         )?;
         if let Some(t) = self.rel_decrease_tol {
@@ -449,6 +477,8 @@ struct Tcg {
     hdelta: Vec<f64>,
     eta_prev: Vec<f64>,
     heta_prev: Vec<f64>,
+    /// `||eta||_P`, the step's length in the trust region's norm.
+    eta_norm: f64,
 }
 
 impl Tcg {
@@ -463,6 +493,7 @@ impl Tcg {
             hdelta: v(),
             eta_prev: v(),
             heta_prev: v(),
+            eta_norm: 0.0,
         }
     }
 
@@ -478,6 +509,7 @@ impl Tcg {
     ) -> (TcgStop, usize) {
         self.eta.iter_mut().for_each(|v| *v = 0.0);
         self.heta.iter_mut().for_each(|v| *v = 0.0);
+        self.eta_norm = 0.0;
         self.r.copy_from_slice(grad);
         let r0_norm = dot(&self.r, &self.r).sqrt();
         problem.precondition(&self.r, &mut self.z);
@@ -501,6 +533,7 @@ impl Tcg {
                 let tau = (-e_pd + disc.sqrt()) / d_pd;
                 axpy(tau, &self.delta, &mut self.eta);
                 axpy(tau, &self.hdelta, &mut self.heta);
+                self.eta_norm = radius;
                 let stop = if d_hd <= 0.0 {
                     TcgStop::NegativeCurvature
                 } else {
@@ -512,12 +545,14 @@ impl Tcg {
             self.heta_prev.copy_from_slice(&self.heta);
             axpy(alpha, &self.delta, &mut self.eta);
             axpy(alpha, &self.hdelta, &mut self.heta);
-            e_pe = e_pe_new;
+            let e_pe_prev = std::mem::replace(&mut e_pe, e_pe_new);
+            self.eta_norm = e_pe.max(0.0).sqrt();
             // Model value <eta, g> + 1/2 <eta, H eta> must decrease.
             let new_model = dot(&self.eta, grad) + 0.5 * dot(&self.eta, &self.heta);
             if new_model >= model {
                 self.eta.copy_from_slice(&self.eta_prev);
                 self.heta.copy_from_slice(&self.heta_prev);
+                self.eta_norm = e_pe_prev.max(0.0).sqrt();
                 return (TcgStop::ModelIncreased, j);
             }
             model = new_model;
@@ -562,6 +597,7 @@ pub fn solve<P: Problem>(
     let max_inner = settings.max_inner_iterations.unwrap_or(n).max(1);
     let mut x = x0;
     let mut grad = vec![0.0; n];
+    let mut grad_trial = vec![0.0; n];
     let mut f = problem.linearize(&x, &mut grad);
     let mut grad_norm = dot(&grad, &grad).sqrt();
     let radius_factor = settings.data_scale.map_or(1.0, |d| d.radius_factor());
@@ -629,16 +665,44 @@ pub fn solve<P: Problem>(
         } else {
             f64::NEG_INFINITY
         };
+        // Inside the cost's rounding band the gradient judges (see `Settings::rounding_band`).
+        let band = f.abs().max(1.0) * f64::EPSILON * settings.rounding_band;
+        let in_band = model_decrease > 0.0
+            && model_decrease <= band
+            && f_prop.is_finite()
+            && f_prop - f <= band;
+        // The cost and gradient at x_prop when the gradient accepted it (already linearized there).
+        let mut by_gradient = None;
+        let (accepted, shrink, grow) = if in_band {
+            let f_trial = problem.linearize(&x_prop, &mut grad_trial);
+            let better = f_trial.is_finite()
+                && f_trial - f <= band
+                && dot(&grad_trial, &grad_trial).sqrt() < grad_norm;
+            if better {
+                by_gradient = Some(f_trial);
+            } else {
+                // Restore the model at x.
+                problem.linearize(&x, &mut grad);
+            }
+            (better, !better, better && tcg_stop.on_boundary())
+        } else {
+            // eq. 18: accept when the model agrees. Then f decreases (Lemma 4) up to the rounding
+            // guard `reg` in rho, which lets converged iterates move by rounding-level amounts.
+            let shrink = rho < 0.25 || !rho.is_finite();
+            (
+                rho > settings.rho_prime && model_decrease > 0.0,
+                shrink,
+                !shrink && rho > 0.75 && tcg_stop.on_boundary(),
+            )
+        };
         let used_radius = radius;
-        // eq. 17.
-        if rho < 0.25 || !rho.is_finite() {
-            radius *= 0.25;
-        } else if rho > 0.75 && tcg_stop.on_boundary() {
+        // eq. 17. A step that ended inside the region shrinks the radius from its own length: a
+        // radius that still contains the rejected step would give the same step again.
+        if shrink {
+            radius = 0.25 * radius.min(tcg.eta_norm);
+        } else if grow {
             radius = (2.0 * radius).min(delta_max);
         }
-        // eq. 18: accept when the model agrees. Then f decreases (Lemma 4) up to the rounding guard
-        // `reg` in rho, which lets converged iterates move by rounding-level amounts (as manopt).
-        let accepted = rho > settings.rho_prime && model_decrease > 0.0;
         if !accepted {
             problem.step_rejected();
             if radius < 1e-12 * settings.delta0 * radius_factor {
@@ -648,7 +712,12 @@ pub fn solve<P: Problem>(
         if accepted {
             let f_old = f;
             x = x_prop;
-            f = problem.linearize(&x, &mut grad);
+            if let Some(f_trial) = by_gradient {
+                f = f_trial;
+                std::mem::swap(&mut grad, &mut grad_trial);
+            } else {
+                f = problem.linearize(&x, &mut grad);
+            }
             model_ready = false;
             grad_norm = dot(&grad, &grad).sqrt();
             if let Some(tol) = settings.rel_decrease_tol

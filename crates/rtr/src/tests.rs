@@ -101,17 +101,18 @@ fn finds_the_smallest_eigenvalue_with_and_without_preconditioner() {
         };
         let mut costs = Vec::new();
         let mut obs = |i: &IterInfo| {
-            costs.push(i.cost);
+            costs.push((i.cost, i.rho));
             true
         };
         let r = solve(&mut p, x0, &s, &mut obs).unwrap();
         assert_eq!(r.stop, StopReason::GradientTolerance, "precond {precond}");
         assert!((r.cost - lambda).abs() < 1e-12, "{} vs {lambda}", r.cost);
         assert!(r.grad_norm <= 1e-7);
-        // Monotone decrease over accepted iterates (Lemma 4), up to the rounding guard of rho.
-        let guard = |f: f64| f.abs().max(1.0) * f64::EPSILON * s.rho_regularization;
+        // Monotone decrease over accepted iterates (Lemma 4), up to rounding.
         assert!(
-            costs.windows(2).all(|w| w[1] <= w[0] + guard(w[0])),
+            costs
+                .windows(2)
+                .all(|w| w[1].0 <= w[0].0 + s.accepted_increase_bound(w[0].0, w[1].1)),
             "{costs:?}"
         );
         assert_eq!(r.history.len(), r.iterations + 1);
@@ -192,9 +193,116 @@ fn invalid_settings_are_rejected() {
             time_limit: Some(-1.0),
             ..Settings::default()
         },
+        Settings {
+            rounding_band: -1.0,
+            ..Settings::default()
+        },
     ];
     for s in bad {
         assert!(s.validate().is_err(), "{s:?}");
     }
     assert!(Settings::default().validate().is_ok());
+}
+
+/// A stiff quadratic `c + lambda/2 ||x||^2` near its minimum, whose cost carries rounding-like
+/// noise of `amp` (as a sum of many rounded residuals does): `-amp` at the start, `+amp` elsewhere,
+/// so that the exact Newton step appears to increase the cost.
+struct NoisyStiff {
+    c: f64,
+    lambda: f64,
+    amp: f64,
+    x0: Vec<f64>,
+    /// Added to every gradient entry away from the start (a gradient the step does not reduce).
+    grad_offset: f64,
+    linearizations: usize,
+}
+
+impl NoisyStiff {
+    fn f(&self, x: &[f64]) -> f64 {
+        let noise = if x == self.x0.as_slice() {
+            -self.amp
+        } else {
+            self.amp
+        };
+        self.c + 0.5 * self.lambda * dot(x, x) + noise
+    }
+}
+
+impl Problem for NoisyStiff {
+    type Point = Vec<f64>;
+    fn tangent_len(&self) -> usize {
+        self.x0.len()
+    }
+    fn cost(&mut self, x: &Vec<f64>) -> f64 {
+        self.f(x)
+    }
+    fn linearize(&mut self, x: &Vec<f64>, grad: &mut [f64]) -> f64 {
+        self.linearizations += 1;
+        let offset = if x == &self.x0 { 0.0 } else { self.grad_offset };
+        for (g, v) in grad.iter_mut().zip(x) {
+            *g = self.lambda * v + offset;
+        }
+        self.f(x)
+    }
+    fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
+        for (o, a) in out.iter_mut().zip(v) {
+            *o = self.lambda * a;
+        }
+    }
+    fn retract(&self, x: &Vec<f64>, v: &[f64]) -> Vec<f64> {
+        x.iter().zip(v).map(|(a, b)| a + b).collect()
+    }
+}
+
+#[test]
+fn steps_below_the_cost_rounding_are_judged_by_the_gradient() {
+    // |grad| = 0.1 > grad_tol, but the remaining decrease (5e-11) is below the noise (1.1e-10,
+    // 50 eps f), so the cost alone can never accept the Newton step.
+    let make = || NoisyStiff {
+        c: 1e4,
+        lambda: 1e8,
+        amp: 50.0 * f64::EPSILON * 1e4,
+        x0: vec![6e-10, 8e-10],
+        grad_offset: 0.0,
+        linearizations: 0,
+    };
+    let by_cost = Settings {
+        rounding_band: 0.0,
+        ..Settings::default()
+    };
+    let mut p = make();
+    let x0 = p.x0.clone();
+    let r = solve(&mut p, x0, &by_cost, &mut Silent).unwrap();
+    assert_eq!(r.stop, StopReason::Stalled);
+    assert!(r.grad_norm > 0.09);
+
+    let mut p = make();
+    let x0 = p.x0.clone();
+    let r = solve(&mut p, x0, &Settings::default(), &mut Silent).unwrap();
+    assert_eq!(r.stop, StopReason::GradientTolerance);
+    assert_eq!(r.iterations, 1);
+    assert!(r.grad_norm < 1e-6, "{}", r.grad_norm);
+    assert!(r.history[1].accepted && r.history[1].rho < 0.0);
+    // The start, then the trial point (kept): no re-linearization after an accepted trial.
+    assert_eq!(p.linearizations, 2);
+    // A trial that does not reduce the gradient is undone: rejected, and x linearized again (until
+    // the radius, shrunk from the step's length, stalls).
+    let mut p = make();
+    p.grad_offset = 1.0;
+    let settings = Settings {
+        max_iterations: 3,
+        ..Settings::default()
+    };
+    let x0 = p.x0.clone();
+    let r = solve(&mut p, x0, &settings, &mut Silent).unwrap();
+    assert!(r.history.iter().skip(1).all(|h| !h.accepted));
+    assert_eq!(r.x, p.x0);
+    assert!(r.iterations >= 2);
+    // The rejected Newton step (length |x0| = 1e-9, inside the radius 100) sets the next radius.
+    assert!(
+        (r.history[2].radius - 0.25e-9).abs() < 1e-22,
+        "{}",
+        r.history[2].radius
+    );
+    assert_eq!(p.linearizations, 1 + 2 * r.iterations);
 }
