@@ -5,7 +5,7 @@
 
 use crate::error::GraphError;
 use crate::graph::PoseGraph;
-use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues};
+use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, Ordering};
 use nalgebra::{Matrix2, Vector2};
 use pudq::{Pose2, wrap_angle};
 use rand::rngs::StdRng;
@@ -91,7 +91,8 @@ struct FreeBlocks {
 impl FreeBlocks {
     fn new(graph: &PoseGraph) -> Result<Self, GraphError> {
         let n = graph.num_vertices() - 1;
-        let mut b = BlockPatternBuilder::<2>::new(n);
+        // The scalar ordering below the nested-dissection switch (see `Ordering::AutoScalarAmd`).
+        let mut b = BlockPatternBuilder::<2>::new(n).ordering(Ordering::AutoScalarAmd);
         let edge_slots = graph
             .edges
             .iter()

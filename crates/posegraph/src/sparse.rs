@@ -4,10 +4,11 @@
 //! once from the block pairs; each numeric factorization then only refills values, as faer intends
 //! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
 //!
-//! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree on the scalar
-//! pattern, or METIS's nested dissection (`NodeND`, built from source by `metis-sys`) of the block
-//! graph (one node per block row, one edge per off-diagonal block), expanded to the scalar rows with
-//! each block's rows together. Pose graphs are near-planar, where nested dissection's fill grows
+//! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree or METIS's nested
+//! dissection (`NodeND`, built from source by `metis-sys`), either of the block graph (one node per
+//! block row, one edge per off-diagonal block), expanded to the scalar rows with each block's rows
+//! together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
+//! 1,452,276 factor entries against 1,453,527) and takes 13 ms less of city10000's setup. Pose graphs are near-planar, where nested dissection's fill grows
 //! like `N log N` and its flops like `N^1.5`; measured on the constant-density city with 3x3 blocks
 //! (refactorization, one thread): 10^4 poses AMD 21 ms / ND 62 ms, 3e4 AMD 352 / ND 156 ms, 10^5
 //! 1.9 s / 0.75 s, 3e5 6.9 s / 2.5 s. [`Ordering::Auto`] (the default) takes AMD below
@@ -98,8 +99,14 @@ pub enum Ordering {
     Auto,
     /// METIS nested dissection of the block graph.
     NestedDissection,
-    /// faer's approximate minimum degree of the scalar pattern.
+    /// faer's approximate minimum degree of the block graph.
     Amd,
+    /// As [`Ordering::Auto`], but faer's approximate minimum degree of the scalar pattern below
+    /// [`ND_MIN_BLOCKS`]: slower to compute, about the same fill. The chordal initialization and
+    /// SE-Sync's systems keep it: on Grid1000_5 and M3500_5, whose relaxations are not tight, the
+    /// rounded estimates match SE-Sync C++'s (2829.322, 23285.555) with this ordering's rounding
+    /// and move by 2e-3 and 0.05 with the block ordering's.
+    AutoScalarAmd,
 }
 
 /// The size (in blocks) from which [`Ordering::Auto`] takes nested dissection: the measured
@@ -151,14 +158,25 @@ impl<const B: usize> BlockPatternBuilder<B> {
         }
         let (symbolic, argsort) =
             SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))?;
+        let params = faer::sparse::linalg::cholesky::CholeskySymbolicParams {
+            // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
+            // (2x2 blocks) factors in 11 ms less; Grid1000 and M3500 stay simplicial, where
+            // supernodal measured slower.
+            supernodal_flop_ratio_threshold: faer::sparse::linalg::SupernodalThreshold(0.5),
+            ..Default::default()
+        };
         let nd = match self.ordering {
-            Ordering::Auto => self.nblocks >= ND_MIN_BLOCKS,
+            Ordering::Auto | Ordering::AutoScalarAmd => self.nblocks >= ND_MIN_BLOCKS,
             Ordering::NestedDissection => true,
             Ordering::Amd => false,
         };
-        let llt = if nd {
-            let block_perm = cached_nd(self.nblocks, &self.pairs)?;
-            // Expand the block permutation to scalar rows, and invert it.
+        let llt = if self.ordering == Ordering::AutoScalarAmd && !nd {
+            factorize_symbolic_cholesky(symbolic.as_ref(), Side::Lower, Default::default(), params)
+        } else {
+            // Order the block graph (9x fewer entries than the scalar pattern for 3x3 blocks),
+            // expand the block permutation to scalar rows with each block's rows together, and
+            // invert it.
+            let block_perm = cached_block_ordering(self.nblocks, &self.pairs, nd)?;
             let fwd: Vec<usize> = block_perm
                 .iter()
                 .flat_map(|&b| (0..B).map(move |r| b * B + r))
@@ -172,14 +190,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
                 symbolic.as_ref(),
                 Side::Lower,
                 faer::sparse::linalg::cholesky::SymmetricOrdering::Custom(perm),
-                Default::default(),
-            )
-        } else {
-            factorize_symbolic_cholesky(
-                symbolic.as_ref(),
-                Side::Lower,
-                Default::default(),
-                Default::default(),
+                params,
             )
         }
         .map_err(|e| format!("{e:?}"))?;
@@ -235,36 +246,61 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
     (xadj, adj)
 }
 
-/// [`metis_nd_of_pairs`], remembered for the last block graph ordered in this process: the chordal
-/// initialization (2x2 blocks) and the solver (3x3 blocks) order the same graph of free vertices,
-/// and METIS takes 7 s of it at 10^6 poses.
-fn cached_nd(nblocks: usize, pairs: &[(usize, usize)]) -> Result<Vec<usize>, String> {
+/// The fill-reducing ordering of the block graph of `pairs` (`perm[k]` = the block eliminated k-th):
+/// METIS nested dissection when `nd`, else faer's AMD. Remembered for the last block graph ordered
+/// in this process: the chordal initialization (2x2 blocks) and the solver (3x3 blocks) order the
+/// same graph of free vertices, and METIS takes 7 s of it at 10^6 poses.
+fn cached_block_ordering(
+    nblocks: usize,
+    pairs: &[(usize, usize)],
+    nd: bool,
+) -> Result<Vec<usize>, String> {
     use std::hash::{Hash, Hasher};
-    static LAST: std::sync::Mutex<Option<(u64, usize, Vec<usize>)>> = std::sync::Mutex::new(None);
+    type Last = Option<(u64, usize, bool, Vec<usize>)>;
+    static LAST: std::sync::Mutex<Last> = std::sync::Mutex::new(None);
     let mut h = std::collections::hash_map::DefaultHasher::new();
     pairs.hash(&mut h);
     let key = h.finish();
     if let Ok(last) = LAST.lock()
-        && let Some((k, n, perm)) = last.as_ref()
-        && *k == key
-        && *n == nblocks
+        && let Some((k, n, was_nd, perm)) = last.as_ref()
+        && (*k, *n, *was_nd) == (key, nblocks, nd)
     {
         return Ok(perm.clone());
     }
-    let perm = metis_nd_of_pairs(nblocks, pairs)?;
+    let perm = if nblocks <= 2 {
+        (0..nblocks).collect()
+    } else {
+        let (xadj, adj) = block_graph(nblocks, pairs);
+        if nd {
+            metis_nd(nblocks, &xadj, &adj)?
+        } else {
+            amd_order(nblocks, &xadj, &adj)?
+        }
+    };
     if let Ok(mut last) = LAST.lock() {
-        *last = Some((key, nblocks, perm.clone()));
+        *last = Some((key, nblocks, nd, perm.clone()));
     }
     Ok(perm)
 }
 
-/// METIS nested dissection of the block graph of `pairs` (`perm[k]` = the block eliminated k-th).
-fn metis_nd_of_pairs(nblocks: usize, pairs: &[(usize, usize)]) -> Result<Vec<usize>, String> {
-    if nblocks <= 2 {
-        return Ok((0..nblocks).collect());
-    }
-    let (xadj, adj) = block_graph(nblocks, pairs);
-    metis_nd(nblocks, &xadj, &adj)
+/// faer's approximate minimum degree ordering of a CSR graph (symmetric, sorted, no self loops).
+fn amd_order(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, String> {
+    let graph = faer::sparse::SymbolicSparseColMatRef::new_checked(n, n, xadj, None, adj);
+    let mut perm = vec![0usize; n];
+    let mut inv = vec![0usize; n];
+    let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(
+        n,
+        adj.len(),
+    ));
+    faer::sparse::linalg::amd::order(
+        &mut perm,
+        &mut inv,
+        graph,
+        Default::default(),
+        MemStack::new(&mut mem),
+    )
+    .map_err(|e| format!("AMD ordering failed: {e:?}"))?;
+    Ok(perm)
 }
 
 /// METIS nested dissection (`METIS_NodeND`) of a CSR graph.

@@ -11,7 +11,7 @@
 //! at vertex 0, which on the range of `V~` gives `L^+` up to a constant that `V~^T` annihilates).
 
 use nalgebra::{Matrix2, Vector2};
-use posegraph::sparse::{BlockPattern, BlockPatternBuilder, SpdFactor};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, Ordering, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use std::sync::OnceLock;
 
@@ -51,7 +51,7 @@ pub struct EdgePattern<const B: usize> {
 impl<const B: usize> EdgePattern<B> {
     /// The pattern of `edges` over `n` vertices.
     pub fn new(n: usize, edges: &[IsoEdge]) -> Result<Self, GraphError> {
-        let mut b = BlockPatternBuilder::<B>::new(n);
+        let mut b = BlockPatternBuilder::<B>::new(n).ordering(Ordering::AutoScalarAmd);
         let slots = edges
             .iter()
             .map(|e| b.push_off_diagonal(e.i, e.j))
@@ -116,7 +116,7 @@ impl SyncData {
         }
         let pin = edges.iter().map(|e| e.tau).sum::<f64>() / edges.len() as f64;
         // Translation Laplacian pinned at vertex 0.
-        let mut b1 = BlockPatternBuilder::<1>::new(n);
+        let mut b1 = BlockPatternBuilder::<1>::new(n).ordering(Ordering::AutoScalarAmd);
         let slots1: Vec<(usize, bool)> = edges
             .iter()
             .map(|e| b1.push_off_diagonal(e.i, e.j))
