@@ -5,7 +5,7 @@
 
 use crate::error::GraphError;
 use crate::graph::PoseGraph;
-use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, Ordering};
+use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, Ordering, SpdFactor};
 use nalgebra::{Matrix2, Vector2};
 use pudq::{Pose2, wrap_angle};
 use rand::rngs::StdRng;
@@ -115,11 +115,28 @@ impl FreeBlocks {
         }
     }
 
-    fn solve(&self, vals: &BlockValues<2>, rhs: &mut [f64]) -> Result<(), GraphError> {
-        let f = self
-            .pattern
-            .factor(vals)
-            .map_err(GraphError::LinearAlgebra)?;
+    /// Solves the system of `vals` into `rhs`, refactoring into `factor` when there is one (the
+    /// rotation and translation systems share the pattern; a fresh 10^6-pose factor is 1.6 GB of
+    /// first-touch memory, which this machine zero-fills at about 0.3 GB/s).
+    fn solve(
+        &self,
+        vals: &BlockValues<2>,
+        rhs: &mut [f64],
+        factor: &mut Option<SpdFactor>,
+    ) -> Result<(), GraphError> {
+        let f = match factor {
+            Some(f) => {
+                self.pattern
+                    .refactor(vals, f)
+                    .map_err(GraphError::LinearAlgebra)?;
+                f
+            }
+            None => factor.insert(
+                self.pattern
+                    .factor(vals)
+                    .map_err(GraphError::LinearAlgebra)?,
+            ),
+        };
         f.solve_in_place(rhs);
         Ok(())
     }
@@ -176,7 +193,8 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
             (None, None) => {}
         }
     }
-    blocks.solve(&vals, &mut rhs)?;
+    let mut factor = None;
+    blocks.solve(&vals, &mut rhs, &mut factor)?;
     let mut theta = vec![0.0; n];
     for (v, th) in theta.iter_mut().enumerate() {
         if let Some(f) = graph.free_index(v) {
@@ -205,7 +223,7 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
             blocks.add_edge_block(&mut vals, k, &(-w));
         }
     }
-    blocks.solve(&vals, &mut rhs)?;
+    blocks.solve(&vals, &mut rhs, &mut factor)?;
     let poses: Vec<Pose2> = (0..n)
         .map(|v| match graph.free_index(v) {
             Some(f) => Pose2::new(rhs[2 * f], rhs[2 * f + 1], wrap_angle(theta[v])),
