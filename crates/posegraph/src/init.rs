@@ -116,8 +116,8 @@ impl FreeBlocks {
     }
 
     /// Solves the system of `vals` into `rhs`, refactoring into `factor` when there is one (the
-    /// rotation and translation systems share the pattern; a fresh 10^6-pose factor is 1.6 GB of
-    /// first-touch memory, which this machine zero-fills at about 0.3 GB/s).
+    /// rotation and translation systems share the pattern, and a fresh factor is first-touch
+    /// memory: 1.7 GB at 10^6 poses; city10000's initialization takes 39 ms instead of 45).
     fn solve(
         &self,
         vals: &BlockValues<2>,
