@@ -30,8 +30,9 @@ pub(crate) struct ScalingArgs {
     /// Comma-separated sizes (poses).
     #[arg(long, value_delimiter = ',', default_values_t = [1_000usize, 10_000, 100_000, 1_000_000])]
     sizes: Vec<usize>,
-    /// Comma-separated solvers (`chordal`: the initialization alone; `pudq-rtr-amg`: PUDQ-RTR with
-    /// the multigrid preconditioner).
+    /// Comma-separated solvers (`chordal`: the initialization alone; `pudq-rtr`: PUDQ-RTR with the
+    /// Cholesky preconditioner; `pudq-rtr-amg`: with the multigrid; the default `auto` takes the
+    /// faster of the two).
     #[arg(long, value_delimiter = ',', default_values_t = ["chordal".to_string(), "pudq-rtr".to_string(), PUDQ_AMG.to_string(), "lm-se2".to_string(), "sesync".to_string(), "cpl-sync".to_string()])]
     solvers: Vec<String>,
     /// Noise level of the generated trials.
@@ -304,6 +305,13 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                         PUDQ_AMG => {
                             cmd.args(["solve", "--solver", "pudq-rtr", "--preconditioner", "amg"])
                         }
+                        "pudq-rtr" => cmd.args([
+                            "solve",
+                            "--solver",
+                            "pudq-rtr",
+                            "--preconditioner",
+                            "cholesky",
+                        ]),
                         _ => cmd.args(["solve", "--solver", solver]),
                     };
                     cmd.arg("--input")

@@ -45,8 +45,9 @@ pub(crate) struct SolveArgs {
     /// lm-se2 only: lm (Levenberg-Marquardt) or gn (Gauss-Newton).
     #[arg(long, value_enum, default_value_t = lm::Method::LevenbergMarquardt)]
     lm_method: lm::Method,
-    /// tCG preconditioner (`none` is the paper's unpreconditioned method).
-    #[arg(long, value_enum, default_value_t = Preconditioner::Cholesky)]
+    /// tCG preconditioner (`auto`: cholesky for small factorizations, amg for large maps; `none` is
+    /// the paper's unpreconditioned method).
+    #[arg(long, value_enum, default_value_t = Preconditioner::Auto)]
     preconditioner: Preconditioner,
     /// Gradient-norm tolerance eps_g.
     #[arg(long, default_value_t = 1e-2)]
@@ -528,7 +529,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         a.init.name(),
         init_s,
         information.name(),
-        a.preconditioner.name(),
+        result.preconditioner.name(),
         r.iterations,
         r.inner_iterations,
         r.cost,
@@ -554,7 +555,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         "init": a.init.name(),
         "init_time_s": init_s,
         "information": information.name(),
-        "preconditioner": a.preconditioner.name(),
+        "preconditioner": result.preconditioner.name(),
         "factorizations": result.factorizations,
     });
     if let (Some((entries, flops)), Some(m)) = (result.factor_size, summary.as_object_mut()) {

@@ -1271,3 +1271,55 @@ fn threaded_factorizations_reach_the_sequential_estimate() {
         );
     }
 }
+
+/// The default preconditioner, `auto`, reports what it chose: Cholesky on the published files
+/// (small factorizations, Table I unchanged), the multigrid on a constant-density city of 10^4
+/// poses (8.9e8 flops per factorization), and both reach the same minimum as the explicit choice.
+#[test]
+fn auto_preconditioner_picks_cholesky_or_multigrid_by_factor_cost() {
+    let j = summary(&pgo(&["solve", "--input", &data("M3500_1")]));
+    assert_eq!(j["preconditioner"], "cholesky");
+    assert!(j["factor_flops"].as_f64().unwrap() < pudq_pgo::AUTO_MAX_FACTOR_FLOPS);
+    let explicit = summary(&pgo(&[
+        "solve",
+        "--input",
+        &data("M3500_1"),
+        "--preconditioner",
+        "cholesky",
+    ]));
+    assert_eq!(j["cost"], explicit["cost"]);
+
+    let out = tmp("auto-city");
+    let o = out.display().to_string();
+    summary(&pgo(&[
+        "generate",
+        "--graph",
+        "city",
+        "--n",
+        "10000",
+        "--sigma-w",
+        "0.00032",
+        "--seed",
+        "7",
+        "--out",
+        &o,
+    ]));
+    let city = out.join("city10000_1.g2o").display().to_string();
+    let auto = summary(&pgo(&["solve", "--input", &city]));
+    assert_eq!(auto["preconditioner"], "amg");
+    assert_eq!(auto["stop"], "grad_tol");
+    assert!(auto["amg_levels"].as_array().is_some_and(|l| l.len() >= 2));
+    let chol = summary(&pgo(&[
+        "solve",
+        "--input",
+        &city,
+        "--preconditioner",
+        "cholesky",
+    ]));
+    assert!(chol["factor_flops"].as_f64().unwrap() > pudq_pgo::AUTO_MAX_FACTOR_FLOPS);
+    let (a, c) = (
+        auto["cost"].as_f64().unwrap(),
+        chol["cost"].as_f64().unwrap(),
+    );
+    assert!((a - c).abs() <= 1e-9 * c, "{a} vs {c}");
+}

@@ -59,9 +59,19 @@ impl InformationModel {
     }
 }
 
+/// Flops of one Cholesky factorization ([`BlockPattern::factor_flops`]) above which
+/// [`Preconditioner::Auto`] takes the multigrid. Measured crossover: the published city10000_1
+/// (9.4e7 flops) solves 2x faster with Cholesky; the constant-density city of 10^4 poses (8.9e8)
+/// 1.6x faster with the multigrid, as every larger map measured.
+pub const AUTO_MAX_FACTOR_FLOPS: f64 = 3e8;
+
 /// Preconditioner of the tCG inner solver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preconditioner {
+    /// [`Preconditioner::Cholesky`] when one factorization costs at most [`AUTO_MAX_FACTOR_FLOPS`]
+    /// and there are fewer than [`posegraph::sparse::ND_MIN_BLOCKS`] free poses, else
+    /// [`Preconditioner::Amg`]: the faster of the two on every map measured (see README).
+    Auto,
     /// None: the paper's unpreconditioned tCG.
     None,
     /// Inverse of the 3x3 diagonal blocks of the Gauss-Newton matrix.
@@ -78,6 +88,7 @@ impl Preconditioner {
     /// The CLI name.
     pub fn name(&self) -> &'static str {
         match self {
+            Preconditioner::Auto => "auto",
             Preconditioner::None => "none",
             Preconditioner::Jacobi => "jacobi",
             Preconditioner::Cholesky => "cholesky",
@@ -98,7 +109,8 @@ pub struct PgoSettings {
     pub rtr: rtr::Settings,
     /// Information reading. Default: [`InformationModel::Se2`].
     pub information: InformationModel,
-    /// tCG preconditioner. Default: [`Preconditioner::Cholesky`] (fastest, measured; see README).
+    /// tCG preconditioner. Default: [`Preconditioner::Auto`] (the faster of Cholesky and the
+    /// multigrid, measured; see README).
     pub preconditioner: Preconditioner,
     /// Scale the absolute RTR settings to the data ([`rtr::DataScale`] from the graph), so that
     /// multiplying every information matrix by a constant gives the same estimate. Default true (a
@@ -116,7 +128,7 @@ impl Default for PgoSettings {
         PgoSettings {
             rtr: rtr::Settings::default(),
             information: InformationModel::Se2,
-            preconditioner: Preconditioner::Cholesky,
+            preconditioner: Preconditioner::Auto,
             scale_tolerances: true,
             scale_reference: posegraph::ScaleReference::Chordal,
             amg: AmgSettings::default(),
@@ -216,7 +228,17 @@ impl PudqPgo {
             })
             .collect();
         let m = edges.len();
-        let (pattern, edge_slots) = if preconditioner == Preconditioner::Cholesky && n > 1 {
+        let mut preconditioner = match preconditioner {
+            Preconditioner::Auto if n - 1 >= posegraph::sparse::ND_MIN_BLOCKS => {
+                Preconditioner::Amg
+            }
+            p => p,
+        };
+        let wants_pattern = matches!(
+            preconditioner,
+            Preconditioner::Cholesky | Preconditioner::Auto
+        );
+        let (mut pattern, mut edge_slots) = if wants_pattern && n > 1 {
             let mut b = BlockPatternBuilder::<3>::new(n - 1);
             let slots = edges
                 .iter()
@@ -229,6 +251,19 @@ impl PudqPgo {
         } else {
             (None, vec![None; m])
         };
+        if preconditioner == Preconditioner::Auto {
+            // The symbolic analysis knows what a factorization costs before any is made.
+            if pattern
+                .as_ref()
+                .is_some_and(|p| p.factor_flops() > AUTO_MAX_FACTOR_FLOPS)
+            {
+                preconditioner = Preconditioner::Amg;
+                pattern = None;
+                edge_slots = vec![None; m];
+            } else {
+                preconditioner = Preconditioner::Cholesky;
+            }
+        }
         let values = pattern.as_ref().map(|p| p.values());
         Ok(PudqPgo {
             edges,
@@ -362,7 +397,8 @@ impl rtr::Problem for PudqPgo {
 
     fn prepare_model(&mut self) {
         match self.preconditioner {
-            Preconditioner::None => {}
+            // `new` resolves Auto.
+            Preconditioner::None | Preconditioner::Auto => {}
             Preconditioner::Jacobi => self.build_jacobi(),
             Preconditioner::Cholesky => self.build_cholesky(),
             Preconditioner::Amg => self.build_amg(),
@@ -555,6 +591,11 @@ impl PudqPgo {
         }
     }
 
+    /// The preconditioner in use ([`Preconditioner::Auto`] resolved).
+    pub fn preconditioner(&self) -> Preconditioner {
+        self.preconditioner
+    }
+
     /// Block rows and stored blocks of each level of the last multigrid hierarchy, finest first.
     pub fn amg_levels(&self) -> Option<Vec<(usize, usize)>> {
         self.amg.as_ref().map(Amg::level_sizes)
@@ -582,6 +623,8 @@ pub struct PgoResult {
     pub poses: Vec<Pose2>,
     /// The trust-region report (iterations, costs, gradient norms, stop reason, timing).
     pub report: rtr::Report<Vec<Pudq>>,
+    /// The preconditioner used ([`Preconditioner::Auto`] resolved).
+    pub preconditioner: Preconditioner,
     /// Outer iterations at which the Cholesky preconditioner failed and Jacobi was used.
     pub cholesky_failures: usize,
     /// Numeric factorizations of the Gauss-Newton matrix (the preconditioner is lagged); with
@@ -649,6 +692,7 @@ pub fn solve(
     Ok(PgoResult {
         poses,
         report,
+        preconditioner: problem.preconditioner,
         cholesky_failures: problem.cholesky_failures,
         factorizations: problem.factorizations,
         factor_size: problem.factor_size(),
