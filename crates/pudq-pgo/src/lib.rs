@@ -229,7 +229,7 @@ impl PudqPgo {
             .collect();
         let m = edges.len();
         let mut preconditioner = match preconditioner {
-            Preconditioner::Auto if n - 1 >= posegraph::sparse::ND_MIN_BLOCKS => {
+            Preconditioner::Auto if n > posegraph::sparse::ND_MIN_BLOCKS => {
                 Preconditioner::Amg
             }
             p => p,
