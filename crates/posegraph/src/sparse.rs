@@ -8,8 +8,9 @@
 //! dissection (`NodeND`, built from source by `metis-sys`), either of the block graph (one node per
 //! block row, one edge per off-diagonal block), expanded to the scalar rows with each block's rows
 //! together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
-//! 1,452,276 factor entries against 1,453,527) and takes 13 ms less of city10000's setup. Pose graphs are near-planar, where nested dissection's fill grows
-//! like `N log N` and its flops like `N^1.5`; measured on the constant-density city with 3x3 blocks
+//! 1,452,276 factor entries against 1,453,527) and takes 13 ms less of city10000's setup. Pose
+//! graphs are near-planar, where nested dissection's fill grows like `N log N` and its flops like
+//! `N^1.5`; measured on the constant-density city with 3x3 blocks
 //! (refactorization, one thread): 10^4 poses AMD 21 ms / ND 62 ms, 3e4 AMD 352 / ND 156 ms, 10^5
 //! 1.9 s / 0.75 s, 3e5 6.9 s / 2.5 s. [`Ordering::Auto`] (the default) takes AMD below
 //! [`ND_MIN_BLOCKS`] blocks and nested dissection from there.

@@ -229,9 +229,7 @@ impl PudqPgo {
             .collect();
         let m = edges.len();
         let mut preconditioner = match preconditioner {
-            Preconditioner::Auto if n > posegraph::sparse::ND_MIN_BLOCKS => {
-                Preconditioner::Amg
-            }
+            Preconditioner::Auto if n > posegraph::sparse::ND_MIN_BLOCKS => Preconditioner::Amg,
             p => p,
         };
         let wants_pattern = matches!(
