@@ -429,6 +429,11 @@ fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
         hard_timeout = timeout + 10.0;
     } else {
         cmd.args(["solve", "--solver", base, "--init", init]);
+        if base == "pudq-rtr" {
+            // The setup the settings column records (`auto` would be the same on the published
+            // sizes, but not on larger generated maps).
+            cmd.args(["--preconditioner", "cholesky"]);
+        }
     }
     // Its own process group, so that a timeout also ends what it started (an external solver).
     #[cfg(unix)]
