@@ -211,9 +211,10 @@ impl<const B: usize> Bsr<B> {
     ) {
         self.matmul_values_upto(other, out, slot, 0);
         for i in 0..out.rows {
-            for k in out.ptr[i]..out.ptr[i + 1] {
+            let row = out.ptr[i]..out.ptr[i + 1];
+            for (k, &m) in row.clone().zip(&mirror[row]) {
                 if out.col[k] > i {
-                    out.val[k] = out.val[mirror[k]].transpose();
+                    out.val[k] = out.val[m].transpose();
                 } else if out.col[k] == i {
                     out.val[k] = 0.5 * (out.val[k] + out.val[k].transpose());
                 }
