@@ -105,7 +105,7 @@ pub struct Settings {
     /// large-cost problems and make rho accept steps the cost does not confirm. Default `10`.
     pub rho_regularization: f64,
     /// The cost's rounding band, in units of `eps * max(1, |f|)`: a step whose model decrease and
-    /// cost increase both lie inside it cannot be judged by the cost (the rounding of the residuals
+    /// cost change both lie inside it cannot be judged by the cost (the rounding of the residuals
     /// of 10^4 edges moves `f` by 10-100 `eps |f|`), so it is judged by the gradient instead:
     /// accepted when `||grad f||` at the trial point is smaller. Without this, iterates whose
     /// remaining decrease is below the rounding (stiff problems: city10000's |grad| 0.15 is a decrease
@@ -665,12 +665,13 @@ pub fn solve<P: Problem>(
         } else {
             f64::NEG_INFINITY
         };
-        // Inside the cost's rounding band the gradient judges (see `Settings::rounding_band`).
+        // Inside the cost's rounding band the gradient judges (see `Settings::rounding_band`); a
+        // change of the cost beyond the band, either way, is resolved and judged by rho.
         let band = f.abs().max(1.0) * f64::EPSILON * settings.rounding_band;
         let in_band = model_decrease > 0.0
             && model_decrease <= band
             && f_prop.is_finite()
-            && f_prop - f <= band;
+            && (f_prop - f).abs() <= band;
         // The cost and gradient at x_prop when the gradient accepted it (already linearized there).
         let mut by_gradient = None;
         let (accepted, shrink, grow) = if in_band {
