@@ -162,21 +162,21 @@ impl<const B: usize> Bsr<B> {
     /// The values of `self * other` into `out`, which holds the pattern of that product (from
     /// [`Bsr::product_pattern`]); `slot` is scratch, all `usize::MAX` between calls.
     fn matmul_values(&self, other: &Self, out: &mut Self, slot: &mut Vec<usize>) {
-        self.matmul_values_upto(other, out, slot, usize::MAX);
+        self.matmul_values_masked(other, out, slot, false);
     }
 
-    /// As [`Bsr::matmul_values`], but only the blocks `(i, j)` with `j <= i + offset` (rows of
+    /// As [`Bsr::matmul_values`]; with `lower`, only the blocks `(i, j)` with `j <= i` (rows of
     /// `other` are sorted, so each ends early); the others are left zero.
-    fn matmul_values_upto(
+    fn matmul_values_masked(
         &self,
         other: &Self,
         out: &mut Self,
         slot: &mut Vec<usize>,
-        offset: usize,
+        lower: bool,
     ) {
         slot.resize(other.cols.max(slot.len()), usize::MAX);
         for i in 0..self.rows {
-            let last = i.saturating_add(offset);
+            let last = if lower { i } else { usize::MAX };
             let r = out.ptr[i]..out.ptr[i + 1];
             for k in r.clone() {
                 slot[out.col[k]] = k;
@@ -209,7 +209,7 @@ impl<const B: usize> Bsr<B> {
         slot: &mut Vec<usize>,
         mirror: &[usize],
     ) {
-        self.matmul_values_upto(other, out, slot, 0);
+        self.matmul_values_masked(other, out, slot, true);
         for i in 0..out.rows {
             let row = out.ptr[i]..out.ptr[i + 1];
             for (k, &m) in row.clone().zip(&mirror[row]) {

@@ -228,40 +228,42 @@ impl PudqPgo {
             })
             .collect();
         let m = edges.len();
-        let mut preconditioner = match preconditioner {
-            Preconditioner::Auto if n > posegraph::sparse::ND_MIN_BLOCKS => Preconditioner::Amg,
-            p => p,
+        // Auto needs the pattern's symbolic analysis to know a factorization's cost, except from
+        // ND_MIN_BLOCKS free poses, where it takes the multigrid without one.
+        let wants_pattern = match preconditioner {
+            Preconditioner::Cholesky => true,
+            Preconditioner::Auto => n <= posegraph::sparse::ND_MIN_BLOCKS,
+            _ => false,
         };
-        let wants_pattern = matches!(
-            preconditioner,
-            Preconditioner::Cholesky | Preconditioner::Auto
-        );
-        let (mut pattern, mut edge_slots) = if wants_pattern && n > 1 {
+        let pattern = if wants_pattern && n > 1 {
             let mut b = BlockPatternBuilder::<3>::new(n - 1);
-            let slots = edges
+            let slots: Vec<_> = edges
                 .iter()
                 .map(|e| match (free[e.i], free[e.j]) {
                     (Some(a), Some(c)) => Some(b.push_off_diagonal(a, c)),
                     _ => None,
                 })
                 .collect();
-            (Some(b.build().map_err(GraphError::LinearAlgebra)?), slots)
+            Some((b.build().map_err(GraphError::LinearAlgebra)?, slots))
         } else {
-            (None, vec![None; m])
+            None
         };
-        if preconditioner == Preconditioner::Auto {
-            // The symbolic analysis knows what a factorization costs before any is made.
-            if pattern
-                .as_ref()
-                .is_some_and(|p| p.factor_flops() > AUTO_MAX_FACTOR_FLOPS)
+        let preconditioner = match preconditioner {
+            Preconditioner::Auto
+                if wants_pattern
+                    && pattern
+                        .as_ref()
+                        .is_none_or(|(p, _)| p.factor_flops() <= AUTO_MAX_FACTOR_FLOPS) =>
             {
-                preconditioner = Preconditioner::Amg;
-                pattern = None;
-                edge_slots = vec![None; m];
-            } else {
-                preconditioner = Preconditioner::Cholesky;
+                Preconditioner::Cholesky
             }
-        }
+            Preconditioner::Auto => Preconditioner::Amg,
+            p => p,
+        };
+        let (pattern, edge_slots) = match pattern {
+            Some((p, slots)) if preconditioner == Preconditioner::Cholesky => (Some(p), slots),
+            _ => (None, vec![None; m]),
+        };
         let values = pattern.as_ref().map(|p| p.values());
         Ok(PudqPgo {
             edges,

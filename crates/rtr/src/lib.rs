@@ -208,6 +208,11 @@ impl Default for Settings {
     }
 }
 
+/// `factor eps max(1, |f|)`: the unit of the rounding guard of rho and of the rounding band.
+fn rounding_level(f: f64, factor: f64) -> f64 {
+    f.abs().max(1.0) * f64::EPSILON * factor
+}
+
 impl Settings {
     /// The largest cost increase an accepted step from cost `f` with agreement `rho` can make
     /// (Lemma 4 up to rounding): the guard of rho when the cost accepted it (`rho > rho_prime`),
@@ -218,7 +223,7 @@ impl Settings {
         } else {
             self.rounding_band
         };
-        f.abs().max(1.0) * f64::EPSILON * factor
+        rounding_level(f, factor)
     }
 
     /// Checks every parameter's range.
@@ -658,7 +663,7 @@ pub fn solve<P: Problem>(
         let x_prop = problem.retract(&x, &tcg.eta);
         let f_prop = problem.cost(&x_prop);
         // eq. 16, with a rounding guard on both terms (see `Settings::rho_regularization`).
-        let reg = f.abs().max(1.0) * f64::EPSILON * settings.rho_regularization;
+        let reg = rounding_level(f, settings.rho_regularization);
         let model_decrease = -dot(&grad, &tcg.eta) - 0.5 * dot(&tcg.eta, &tcg.heta);
         let rho = if f_prop.is_finite() {
             (f - f_prop + reg) / (model_decrease + reg)
@@ -667,7 +672,7 @@ pub fn solve<P: Problem>(
         };
         // Inside the cost's rounding band the gradient judges (see `Settings::rounding_band`); a
         // change of the cost beyond the band, either way, is resolved and judged by rho.
-        let band = f.abs().max(1.0) * f64::EPSILON * settings.rounding_band;
+        let band = rounding_level(f, settings.rounding_band);
         let in_band = model_decrease > 0.0
             && model_decrease <= band
             && f_prop.is_finite()
