@@ -127,9 +127,9 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
-    /// The transpose (a counting sort by column keeps each row's columns sorted), and the position
-    /// in it of each stored block of `self`.
-    fn transpose(&self) -> (Self, Vec<usize>) {
+    /// The pattern of the transpose (a counting sort by column keeps each row's columns sorted):
+    /// its row pointers and columns, and the position in it of each stored block of `self`.
+    fn transpose_pattern(&self) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
         let mut ptr = vec![0; self.cols + 1];
         for &j in &self.col {
             ptr[j + 1] += 1;
@@ -139,15 +139,24 @@ impl<const B: usize> Bsr<B> {
         }
         let mut next = ptr.clone();
         let mut col = vec![0; self.col.len()];
-        let mut val = vec![Block::<B>::zeros(); self.col.len()];
         let mut map = Vec::with_capacity(self.col.len());
         for i in 0..self.rows {
-            for (j, m) in self.row(i) {
+            for &j in &self.col[self.ptr[i]..self.ptr[i + 1]] {
                 col[next[j]] = i;
-                val[next[j]] = m.transpose();
                 map.push(next[j]);
                 next[j] += 1;
             }
+        }
+        (ptr, col, map)
+    }
+
+    /// The transpose, and the position in it of each stored block of `self`.
+    #[cfg(test)]
+    fn transpose(&self) -> (Self, Vec<usize>) {
+        let (ptr, col, map) = self.transpose_pattern();
+        let mut val = vec![Block::<B>::zeros(); col.len()];
+        for (m, &t) in self.val.iter().zip(&map) {
+            val[t] = m.transpose();
         }
         let t = Bsr {
             rows: self.cols,
@@ -266,14 +275,11 @@ impl<const B: usize> Bsr<B> {
         out
     }
 
-    fn diagonal(&self) -> Vec<Block<B>> {
-        (0..self.rows)
-            .map(|i| {
-                self.row(i)
-                    .find(|&(j, _)| j == i)
-                    .map_or(Block::<B>::zeros(), |(_, m)| *m)
-            })
-            .collect()
+    /// Diagonal block `i` (zero when not stored).
+    fn diagonal_block(&self, i: usize) -> Block<B> {
+        self.row(i)
+            .find(|&(j, _)| j == i)
+            .map_or(Block::<B>::zeros(), |(_, m)| *m)
     }
 }
 
@@ -340,10 +346,11 @@ struct Level<const B: usize> {
     dinv: Vec<Block<B>>,
     p: Bsr<B>,
     r: Bsr<B>,
-    /// What [`Amg::rebuild`] keeps: the aggregate of each block row, the estimate of
-    /// `rho(D^-1 A)`, the pattern of `A P`, and the position in `r` of each block of `p`.
-    agg: Vec<usize>,
-    naggs: usize,
+    /// What [`Amg::rebuild`] keeps: the aggregates, the tentative prolongator (its pattern; the
+    /// values are recomputed), the estimate of `rho(D^-1 A)`, the pattern of `A P`, and the
+    /// position in `r` of each block of `p`.
+    aggregates: Aggregates,
+    pt: Bsr<B>,
     rho: f64,
     ap: Bsr<B>,
     transpose: Vec<usize>,
@@ -365,10 +372,10 @@ impl<const B: usize> Level<B> {
         coarse: &mut Bsr<B>,
         slot: &mut Vec<usize>,
     ) -> Result<Vec<Block<B>>, String> {
-        self.dinv = inverse_diagonal(a)?;
-        let (pt, coarse_null) = tentative(&self.agg, self.naggs, null)?;
-        a.matmul_values(&pt, &mut self.p, slot);
-        smooth(&mut self.p, &pt, &self.dinv, omega / self.rho);
+        inverse_diagonal(a, &mut self.dinv)?;
+        let coarse_null = tentative(&self.aggregates, null, &mut self.pt)?;
+        a.matmul_values(&self.pt, &mut self.p, slot);
+        smooth(&mut self.p, &self.pt, &self.dinv, omega / self.rho);
         for (k, &t) in self.transpose.iter().enumerate() {
             self.r.val[t] = self.p.val[k].transpose();
         }
@@ -412,22 +419,33 @@ impl<const B: usize> Amg<B> {
                 break;
             }
             // The structure: every product's pattern and the damping's rho; then the values.
-            let p = a.product_pattern(&aggregate_pattern(&agg, naggs));
-            let (r, transpose) = p.transpose();
+            let aggregates = Aggregates::new(agg, naggs);
+            let pt = aggregates.pattern();
+            let p = a.product_pattern(&pt);
+            let (ptr, col, transpose) = p.transpose_pattern();
+            let r = Bsr {
+                rows: p.cols,
+                cols: p.rows,
+                val: vec![Block::<B>::zeros(); col.len()],
+                ptr,
+                col,
+            };
             let ap = a.product_pattern(&p);
             let mut coarse = r.product_pattern(&ap);
-            let (coarse_t, coarse_mirror) = coarse.transpose();
-            if coarse_t.ptr != coarse.ptr || coarse_t.col != coarse.col {
+            let (ptr_t, col_t, coarse_mirror) = coarse.transpose_pattern();
+            if ptr_t != coarse.ptr || col_t != coarse.col {
                 return Err("AMG: the Galerkin product's pattern is not symmetric".into());
             }
-            let rho = spectral_radius(&a, &inverse_diagonal(&a)?);
+            let mut dinv = Vec::new();
+            inverse_diagonal(&a, &mut dinv)?;
+            let rho = spectral_radius(&a, &dinv);
             let mut level = Level {
                 a: Bsr::default(),
-                dinv: Vec::new(),
+                dinv,
                 p,
                 r,
-                agg,
-                naggs,
+                aggregates,
+                pt,
                 rho,
                 ap,
                 transpose,
@@ -521,9 +539,10 @@ impl<const B: usize> Amg<B> {
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let w = &mut here[l];
-            w.x.iter_mut().for_each(|v| *v = 0.0);
-            for _ in 0..self.settings.sweeps {
-                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, false);
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros).
+            gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::FromZero);
+            for _ in 1..self.settings.sweeps {
+                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::Forward);
             }
             lev.a.mul_vec(&w.x, &mut w.r);
             for (ri, bi) in w.r.iter_mut().zip(&w.b) {
@@ -544,7 +563,7 @@ impl<const B: usize> Amg<B> {
                 *xi += ri;
             }
             for _ in 0..self.settings.sweeps {
-                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, true);
+                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::Backward);
             }
         }
         x.copy_from_slice(&work[0].x);
@@ -627,16 +646,18 @@ fn smooth<const B: usize>(p: &mut Bsr<B>, pt: &Bsr<B>, dinv: &[Block<B>], w: f64
     }
 }
 
-/// The inverses of the diagonal blocks.
-fn inverse_diagonal<const B: usize>(a: &Bsr<B>) -> Result<Vec<Block<B>>, String> {
-    a.diagonal()
-        .iter()
-        .map(|d| {
-            d.cholesky()
-                .map(|c| c.inverse())
-                .ok_or_else(|| "a diagonal block is not positive definite".to_string())
-        })
-        .collect()
+/// The inverses of the diagonal blocks, into `out` (its allocation is reused).
+fn inverse_diagonal<const B: usize>(a: &Bsr<B>, out: &mut Vec<Block<B>>) -> Result<(), String> {
+    out.clear();
+    for i in 0..a.rows {
+        let inv = a
+            .diagonal_block(i)
+            .cholesky()
+            .ok_or("a diagonal block is not positive definite")?
+            .inverse();
+        out.push(inv);
+    }
+    Ok(())
 }
 
 /// The dense Cholesky factorization of a (small) block matrix.
@@ -655,19 +676,33 @@ fn dense_cholesky<const B: usize>(
         .ok_or_else(|| "the coarsest matrix is not positive definite".to_string())
 }
 
-/// One block Gauss-Seidel sweep on `A x = b` (forward, or backward when `reverse`).
+/// A block Gauss-Seidel sweep's direction.
+#[derive(Clone, Copy, PartialEq)]
+enum Sweep {
+    Forward,
+    /// Forward from `x = 0`: the blocks right of the diagonal multiply zeros and are skipped (the
+    /// same result, reading half the matrix). Rows are sorted by column.
+    FromZero,
+    Backward,
+}
+
+/// One block Gauss-Seidel sweep on `A x = b`.
 fn gauss_seidel<const B: usize>(
     a: &Bsr<B>,
     dinv: &[Block<B>],
     b: &[f64],
     x: &mut [f64],
-    reverse: bool,
+    sweep: Sweep,
 ) {
     let mut visit = |i: usize| {
         let mut s = [0.0; B];
         s.copy_from_slice(&b[B * i..B * i + B]);
         for (j, m) in a.row(i) {
-            if j != i {
+            if j == i {
+                if sweep == Sweep::FromZero {
+                    break;
+                }
+            } else {
                 mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
             }
         }
@@ -675,10 +710,9 @@ fn gauss_seidel<const B: usize>(
         mul_add(&mut y, &dinv[i], &s, 1.0);
         x[B * i..B * i + B].copy_from_slice(&y);
     };
-    if reverse {
-        (0..a.rows).rev().for_each(&mut visit);
-    } else {
-        (0..a.rows).for_each(&mut visit);
+    match sweep {
+        Sweep::Backward => (0..a.rows).rev().for_each(&mut visit),
+        Sweep::Forward | Sweep::FromZero => (0..a.rows).for_each(&mut visit),
     }
 }
 
@@ -727,31 +761,14 @@ fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
 /// orthogonal to working precision, as Householder's) in place on the blocks, with no allocation
 /// per aggregate (a `DMatrix` QR per aggregate took 16 ms of a 10^5-pose recomputation; this 8).
 fn tentative<const B: usize>(
-    agg: &[usize],
-    naggs: usize,
+    aggregates: &Aggregates,
     null: &[Block<B>],
-) -> Result<(Bsr<B>, Vec<Block<B>>), String> {
-    // Members of each aggregate, by a counting sort.
-    let mut start = vec![0usize; naggs + 1];
-    for &g in agg {
-        start[g + 1] += 1;
-    }
-    for g in 0..naggs {
-        start[g + 1] += start[g];
-    }
-    let mut next = start.clone();
-    let mut members = vec![0usize; agg.len()];
-    for (i, &g) in agg.iter().enumerate() {
-        members[next[g]] = i;
-        next[g] += 1;
-    }
-    let mut pt = aggregate_pattern(agg, naggs);
-    for (i, v) in pt.val.iter_mut().enumerate() {
-        *v = null[i];
-    }
-    let mut coarse = Vec::with_capacity(naggs);
-    for g in 0..naggs {
-        let m = &members[start[g]..start[g + 1]];
+    pt: &mut Bsr<B>,
+) -> Result<Vec<Block<B>>, String> {
+    pt.val.copy_from_slice(null);
+    let mut coarse = Vec::with_capacity(aggregates.count());
+    for g in 0..aggregates.count() {
+        let m = aggregates.members(g);
         let mut r = Block::<B>::zeros();
         // Column c of the stacked matrix is column c of every member block.
         let dot = |pt: &Bsr<B>, a: usize, b: usize| -> f64 {
@@ -790,17 +807,55 @@ fn tentative<const B: usize>(
         }
         coarse.push(r);
     }
-    Ok((pt, coarse))
+    Ok(coarse)
 }
 
-/// The pattern of a tentative prolongator: one block per row, in its aggregate's column.
-fn aggregate_pattern<const B: usize>(agg: &[usize], naggs: usize) -> Bsr<B> {
-    Bsr {
-        rows: agg.len(),
-        cols: naggs,
-        ptr: (0..=agg.len()).collect(),
-        col: agg.to_vec(),
-        val: vec![Block::<B>::zeros(); agg.len()],
+/// The aggregate of each block row, and the members of each aggregate (a counting sort).
+struct Aggregates {
+    agg: Vec<usize>,
+    start: Vec<usize>,
+    members: Vec<usize>,
+}
+
+impl Aggregates {
+    fn new(agg: Vec<usize>, count: usize) -> Self {
+        let mut start = vec![0usize; count + 1];
+        for &g in &agg {
+            start[g + 1] += 1;
+        }
+        for g in 0..count {
+            start[g + 1] += start[g];
+        }
+        let mut next = start.clone();
+        let mut members = vec![0usize; agg.len()];
+        for (i, &g) in agg.iter().enumerate() {
+            members[next[g]] = i;
+            next[g] += 1;
+        }
+        Aggregates {
+            agg,
+            start,
+            members,
+        }
+    }
+
+    fn count(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    fn members(&self, g: usize) -> &[usize] {
+        &self.members[self.start[g]..self.start[g + 1]]
+    }
+
+    /// The pattern of a tentative prolongator: one block per row, in its aggregate's column.
+    fn pattern<const B: usize>(&self) -> Bsr<B> {
+        Bsr {
+            rows: self.agg.len(),
+            cols: self.count(),
+            ptr: (0..=self.agg.len()).collect(),
+            col: self.agg.clone(),
+            val: vec![Block::<B>::zeros(); self.agg.len()],
+        }
     }
 }
 
@@ -940,7 +995,9 @@ mod tests {
             })
             .collect();
         let agg: Vec<usize> = (0..n).map(|i| i % 7).collect();
-        let (pt, coarse) = tentative(&agg, 7, &null).unwrap();
+        let aggregates = Aggregates::new(agg.clone(), 7);
+        let mut pt = aggregates.pattern();
+        let coarse = tentative(&aggregates, &null, &mut pt).unwrap();
         for (g, r) in coarse.iter().enumerate() {
             let members: Vec<usize> = (0..n).filter(|&i| agg[i] == g).collect();
             let mut gram = Matrix3::zeros();
@@ -964,7 +1021,21 @@ mod tests {
             let c0 = b.column(0).into_owned();
             b.set_column(1, &(2.0 * c0));
         }
-        assert!(tentative(&agg, 7, &flat).is_err());
+        assert!(tentative(&aggregates, &flat, &mut pt).is_err());
+    }
+
+    #[test]
+    fn a_sweep_from_zero_reading_the_lower_triangle_is_the_full_forward_sweep() {
+        let mut rng = StdRng::seed_from_u64(7);
+        let a = grid(9, &mut rng);
+        let mut dinv = Vec::new();
+        inverse_diagonal(&a, &mut dinv).unwrap();
+        let b: Vec<f64> = (0..3 * a.rows()).map(|k| (k as f64).cos()).collect();
+        let (mut full, mut lower) = (vec![0.0; b.len()], vec![0.0; b.len()]);
+        gauss_seidel(&a, &dinv, &b, &mut full, Sweep::Forward);
+        gauss_seidel(&a, &dinv, &b, &mut lower, Sweep::FromZero);
+        assert_eq!(full, lower);
+        assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
     }
 
     #[test]
@@ -1008,7 +1079,8 @@ mod tests {
         );
         assert!(dot(&v1, &b1) > 0.0 && dot(&v2, &b2) > 0.0);
         // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
-        let jacobi = inverse_diagonal(&a).unwrap();
+        let mut jacobi = Vec::new();
+        inverse_diagonal(&a, &mut jacobi).unwrap();
         let mut x = vec![0.0; n];
         let with_amg = pcg(&a, |r, z| amg.vcycle(r, z), &b1, &mut x, 1e-8, 2000).unwrap();
         let mut ax = vec![0.0; n];
