@@ -779,7 +779,7 @@ fn tentative<const B: usize>(
         for c in 0..B {
             for _ in 0..2 {
                 for p in 0..c {
-                    let h = dot(&pt, p, c);
+                    let h = dot(pt, p, c);
                     r[(p, c)] += h;
                     for &i in m {
                         let qp = pt.val[i].column(p).into_owned();
@@ -788,7 +788,7 @@ fn tentative<const B: usize>(
                     }
                 }
             }
-            let norm = dot(&pt, c, c).sqrt();
+            let norm = dot(pt, c, c).sqrt();
             // Relative to the column's size before orthogonalization: a dependent column leaves
             // rounding-level noise.
             let scale = m
