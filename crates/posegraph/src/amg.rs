@@ -539,15 +539,14 @@ impl<const B: usize> Amg<B> {
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let w = &mut here[l];
-            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros).
-            gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::FromZero);
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros);
+            // the last also returns the residual.
+            let mut sweep = Sweep::FromZero;
             for _ in 1..self.settings.sweeps {
-                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::Forward);
+                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, sweep);
+                sweep = Sweep::Forward;
             }
-            lev.a.mul_vec(&w.x, &mut w.r);
-            for (ri, bi) in w.r.iter_mut().zip(&w.b) {
-                *ri = bi - *ri;
-            }
+            forward_sweep_with_residual(&lev.a, &lev.dinv, &w.b, &mut w.x, &mut w.r, sweep);
             lev.r.mul_vec(&w.r, &mut below[0].b);
         }
         let last = work.last_mut().expect("one work set per level");
@@ -686,6 +685,33 @@ enum Sweep {
     Backward,
 }
 
+/// Block `i` of one Gauss-Seidel step, `D_i^-1 (b_i - sum_(j != i) A_ij x_j)`; the blocks right of
+/// the diagonal are read only when `upper` (rows are sorted by column).
+#[inline(always)]
+fn relax_row<const B: usize>(
+    a: &Bsr<B>,
+    dinv: &[Block<B>],
+    b: &[f64],
+    x: &[f64],
+    i: usize,
+    upper: bool,
+) -> ([f64; B], [f64; B]) {
+    let mut s = [0.0; B];
+    s.copy_from_slice(&b[B * i..B * i + B]);
+    for (j, m) in a.row(i) {
+        if j == i {
+            if !upper {
+                break;
+            }
+        } else {
+            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+        }
+    }
+    let mut y = [0.0; B];
+    mul_add(&mut y, &dinv[i], &s, 1.0);
+    (y, s)
+}
+
 /// One block Gauss-Seidel sweep on `A x = b`.
 fn gauss_seidel<const B: usize>(
     a: &Bsr<B>,
@@ -695,24 +721,53 @@ fn gauss_seidel<const B: usize>(
     sweep: Sweep,
 ) {
     let mut visit = |i: usize| {
-        let mut s = [0.0; B];
-        s.copy_from_slice(&b[B * i..B * i + B]);
-        for (j, m) in a.row(i) {
-            if j == i {
-                if sweep == Sweep::FromZero {
-                    break;
-                }
-            } else {
-                mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
-            }
-        }
-        let mut y = [0.0; B];
-        mul_add(&mut y, &dinv[i], &s, 1.0);
+        let (y, _) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
         x[B * i..B * i + B].copy_from_slice(&y);
     };
     match sweep {
         Sweep::Backward => (0..a.rows).rev().for_each(&mut visit),
         Sweep::Forward | Sweep::FromZero => (0..a.rows).for_each(&mut visit),
+    }
+}
+
+/// A forward sweep (`Forward` or `FromZero`) that also returns the residual `r = b - A x` of its
+/// result without another pass over `A`, which must be exactly symmetric (as every level is): once
+/// row `i` moves `x_i` by `d_i`, the residuals of the rows `j < i`, which saw the old `x_i`, change
+/// by `-A_ji d_i = -A_ij^T d_i`, read from row `i`'s blocks left of the diagonal; row `i`'s own
+/// residual starts at `s_i - A_ii x_i`, where `s_i` is what the step solved against.
+fn forward_sweep_with_residual<const B: usize>(
+    a: &Bsr<B>,
+    dinv: &[Block<B>],
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut [f64],
+    sweep: Sweep,
+) {
+    debug_assert!(sweep != Sweep::Backward);
+    for i in 0..a.rows {
+        let (y, s) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
+        let mut d = [0.0; B];
+        for c in 0..B {
+            d[c] = y[c] - x[B * i + c];
+        }
+        x[B * i..B * i + B].copy_from_slice(&y);
+        let mut own = s;
+        for (j, m) in a.row(i) {
+            if j > i {
+                break;
+            }
+            if j == i {
+                mul_add(&mut own, m, &y, -1.0);
+            } else {
+                let rj = &mut r[B * j..B * j + B];
+                let mt = m.as_slice();
+                for (c, rc) in rj.iter_mut().enumerate() {
+                    // (A_ij^T d)_c = column c of A_ij dotted with d.
+                    *rc -= (0..B).map(|k| mt[c * B + k] * d[k]).sum::<f64>();
+                }
+            }
+        }
+        r[B * i..B * i + B].copy_from_slice(&own);
     }
 }
 
@@ -1036,6 +1091,37 @@ mod tests {
         gauss_seidel(&a, &dinv, &b, &mut lower, Sweep::FromZero);
         assert_eq!(full, lower);
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
+    }
+
+    #[test]
+    fn the_fused_forward_sweep_returns_the_residual_of_its_result() {
+        let mut rng = StdRng::seed_from_u64(8);
+        let a = grid(9, &mut rng);
+        let mut dinv = Vec::new();
+        inverse_diagonal(&a, &mut dinv).unwrap();
+        let n = 3 * a.rows();
+        let b: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
+        for sweep in [Sweep::FromZero, Sweep::Forward] {
+            let start: Vec<f64> = match sweep {
+                Sweep::FromZero => vec![0.0; n],
+                _ => (0..n).map(|k| (0.3 * k as f64).cos()).collect(),
+            };
+            let (mut x, mut fused) = (start.clone(), start);
+            let mut r = vec![f64::NAN; n];
+            gauss_seidel(&a, &dinv, &b, &mut x, sweep);
+            forward_sweep_with_residual(&a, &dinv, &b, &mut fused, &mut r, sweep);
+            assert_eq!(x, fused);
+            let mut ax = vec![0.0; n];
+            a.mul_vec(&x, &mut ax);
+            let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for k in 0..n {
+                assert!(
+                    (r[k] - (b[k] - ax[k])).abs() < 1e-12 * scale,
+                    "{k}: {}",
+                    r[k]
+                );
+            }
+        }
     }
 
     #[test]
