@@ -19,7 +19,7 @@
 //! is `Exp_x` (eq. 62).
 #![warn(missing_docs)]
 
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use posegraph::amg::{Amg, AmgSettings, Bsr};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
@@ -309,12 +309,16 @@ impl PudqPgo {
         let (xi, xj) = (&x[e.i], &x[e.j]);
         let a = e.z_inv.compose(&xi.inverse());
         let r = a.compose(xj);
-        let jl = r.log_jacobian();
-        let d = Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, -1.0));
-        let dr_dxi = e.z_inv.q_left() * xj.q_right() * d;
-        let ja = jl * dr_dxi * xi.tangent_basis();
-        let jb = jl * a.q_left() * xj.tangent_basis();
-        (r.log(), ja, jb)
+        let (log, jl) = r.log_with_jacobian();
+        // `D` negates columns 1-3; the products with `D` and `E_x` skip only zero terms, so these
+        // are the dense products' numbers.
+        let mut dr_dxi = e.z_inv.q_left() * xj.q_right();
+        for c in 1..4 {
+            dr_dxi.column_mut(c).neg_mut();
+        }
+        let ja = xi.mul_tangent_basis(&(jl * dr_dxi));
+        let jb = xj.mul_tangent_basis(&(jl * a.q_left()));
+        (log, ja, jb)
     }
 
     fn tangent_index(&self, v: usize) -> Option<usize> {

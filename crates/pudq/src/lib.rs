@@ -29,7 +29,7 @@ pub use covariance::{
 pub use pose2::Pose2;
 pub use scalar::{inv_sinc, inv_sinc_derivative, sinc, wrap_angle};
 
-use nalgebra::{Matrix3x4, Matrix4, Matrix4x3, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Matrix4x3, Vector3, Vector4};
 
 /// A planar unit dual quaternion `[x0, x1, x2, x3]` (eq. 36 basis `{1, k, eps i, eps j}`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -132,6 +132,12 @@ impl Pudq {
     ///
     /// Differentiates eq. 56 with `phi = atan(x1 / x0)`; only its action on `T_x M` is intrinsic.
     pub fn log_jacobian(&self) -> Matrix3x4<f64> {
+        self.log_with_jacobian().1
+    }
+
+    /// [`Pudq::log`] and [`Pudq::log_jacobian`] together, sharing the half-angle (one `atan2`);
+    /// the same numbers as the two calls.
+    pub fn log_with_jacobian(&self) -> (Vector3<f64>, Matrix3x4<f64>) {
         let [x0, x1, x2, x3] = [self.0[0], self.0[1], self.0[2], self.0[3]];
         let phi = self.half_angle();
         let g = inv_sinc(phi);
@@ -145,7 +151,15 @@ impl Pudq {
             j[(r, 1)] = u[r] * dg * dphi1;
             j[(r, r + 1)] += g;
         }
-        j
+        (Vector3::new(g * x1, g * x2, g * x3), j)
+    }
+
+    /// `m E_x` for a 3x4 `m`, using the structure of [`Pudq::tangent_basis`] (the same numbers as
+    /// the dense product: only its zero terms are skipped).
+    pub fn mul_tangent_basis(&self, m: &Matrix3x4<f64>) -> Matrix3<f64> {
+        let (c0, c1) = (m.column(0), m.column(1));
+        let first = c0 * (-self.0[1]) + c1 * self.0[0];
+        Matrix3::from_columns(&[first, m.column(2).into_owned(), m.column(3).into_owned()])
     }
 
     /// Orthogonal projector onto `T_x M`, `P_x = I - P~ x x^T P~` (eq. 46).

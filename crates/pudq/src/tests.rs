@@ -303,6 +303,19 @@ fn log_jacobian_matches_central_differences() {
 }
 
 #[test]
+fn structured_products_are_the_dense_ones_bit_for_bit() {
+    let mut rng = StdRng::seed_from_u64(12);
+    for _ in 0..200 {
+        let x = random_pudq(&mut rng);
+        let m = nalgebra::Matrix3x4::from_fn(|_, _| rng.random_range(-10.0..10.0));
+        assert_eq!(x.mul_tangent_basis(&m), m * x.tangent_basis());
+        let (log, jac) = x.log_with_jacobian();
+        assert_eq!(log, x.log());
+        assert_eq!(jac, x.log_jacobian());
+    }
+}
+
+#[test]
 fn projector_and_tangent_basis() {
     let mut rng = StdRng::seed_from_u64(10);
     for _ in 0..100 {
