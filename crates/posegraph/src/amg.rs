@@ -46,10 +46,28 @@ impl<const B: usize> Bsr<B> {
         n: usize,
         pairs: &[(usize, usize)],
     ) -> (Self, Vec<usize>, Vec<(usize, usize)>) {
-        let zero = Block::<B>::zeros();
-        let diag = vec![zero; n];
-        let off: Vec<_> = pairs.iter().map(|&(i, j)| (i, j, zero)).collect();
-        let m = Self::symmetric(&diag, &off);
+        // The pattern from the index pairs alone (sorting 16-byte pairs, not blocks with them).
+        let mut ij: Vec<(usize, usize)> = Vec::with_capacity(n + 2 * pairs.len());
+        ij.extend((0..n).map(|i| (i, i)));
+        for &(i, j) in pairs {
+            ij.extend([(i, j), (j, i)]);
+        }
+        ij.sort_unstable();
+        ij.dedup();
+        let mut ptr = vec![0; n + 1];
+        for &(i, _) in &ij {
+            ptr[i + 1] += 1;
+        }
+        for i in 0..n {
+            ptr[i + 1] += ptr[i];
+        }
+        let m = Bsr {
+            rows: n,
+            cols: n,
+            ptr,
+            val: vec![Block::<B>::zeros(); ij.len()],
+            col: ij.into_iter().map(|(_, j)| j).collect(),
+        };
         let find = |i: usize, j: usize| {
             let r = m.ptr[i]..m.ptr[i + 1];
             m.ptr[i] + m.col[r].binary_search(&j).expect("in the pattern")
