@@ -205,6 +205,60 @@ impl<const B: usize> BlockPatternBuilder<B> {
     }
 }
 
+/// A bandwidth-reducing order of the block graph of `pairs` (reverse Cuthill-McKee; `perm[k]` =
+/// the block placed k-th): neighbours get nearby indices, so sweeps over a matrix in this order read
+/// the vector near where they write. The multigrid's rows use it (a 10^6-pose solve 116 -> 108 s:
+/// in the poses' order a loop closure reads a block megabytes away).
+///
+/// Each connected component starts from a pseudo-peripheral block (the last one reached by a
+/// breadth-first search from the last one reached from its first block) and is searched breadth
+/// first, neighbours by increasing degree.
+pub fn bandwidth_ordering(nblocks: usize, pairs: &[(usize, usize)]) -> Vec<usize> {
+    let (xadj, adj) = block_graph(nblocks, pairs);
+    let neighbours = |v: usize| &adj[xadj[v]..xadj[v + 1]];
+    let degree = |v: usize| xadj[v + 1] - xadj[v];
+    let mut order = Vec::with_capacity(nblocks);
+    let mut placed = vec![false; nblocks];
+    // Breadth-first search from `s` over unplaced blocks into `order[from..]`, neighbours by
+    // increasing degree; returns the last block reached.
+    let search = |s: usize, order: &mut Vec<usize>, placed: &mut [bool]| {
+        let from = order.len();
+        order.push(s);
+        placed[s] = true;
+        let mut head = from;
+        let mut next = Vec::new();
+        while head < order.len() {
+            let v = order[head];
+            head += 1;
+            next.clear();
+            next.extend(neighbours(v).iter().copied().filter(|&w| !placed[w]));
+            next.sort_by_key(|&w| degree(w));
+            for &w in &next {
+                placed[w] = true;
+                order.push(w);
+            }
+        }
+        order[order.len() - 1]
+    };
+    for first in 0..nblocks {
+        if placed[first] {
+            continue;
+        }
+        let from = order.len();
+        let mut start = first;
+        for _ in 0..2 {
+            start = search(start, &mut order, &mut placed);
+            for &v in &order[from..] {
+                placed[v] = false;
+            }
+            order.truncate(from);
+        }
+        search(start, &mut order, &mut placed);
+    }
+    order.reverse();
+    order
+}
+
 /// The block graph (CSR, no self loops, no repeated neighbours) of a pattern's block pairs.
 fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usize>) {
     let mut deg = vec![0usize; nblocks + 1];
@@ -492,6 +546,46 @@ impl SpdFactor {
 mod tests {
     use super::*;
     use nalgebra::Matrix2;
+
+    #[test]
+    fn bandwidth_ordering_is_a_permutation_that_narrows_a_shuffled_grid() {
+        // A 30x30 grid under a scrambled numbering, plus a separate 3-block path and an isolated
+        // block: the order covers every block once, and the grid's bandwidth falls to its side.
+        let side = 30;
+        let n = side * side + 4;
+        let label = |k: usize| (k * 7919) % (side * side);
+        let mut pairs = Vec::new();
+        for r in 0..side {
+            for c in 0..side {
+                let k = r * side + c;
+                if c + 1 < side {
+                    pairs.push((label(k), label(k + 1)));
+                }
+                if r + 1 < side {
+                    pairs.push((label(k), label(k + side)));
+                }
+            }
+        }
+        let base = side * side;
+        pairs.extend([(base, base + 1), (base + 2, base + 1), (base, base)]);
+        let perm = bandwidth_ordering(n, &pairs);
+        let mut sorted = perm.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        let mut at = vec![0; n];
+        for (k, &v) in perm.iter().enumerate() {
+            at[v] = k;
+        }
+        let width = |at: &dyn Fn(usize) -> usize| {
+            pairs
+                .iter()
+                .map(|&(a, b)| at(a).abs_diff(at(b)))
+                .max()
+                .unwrap()
+        };
+        assert!(width(&|v| v) > 10 * side);
+        assert!(width(&|v| at[v]) <= 2 * side, "{}", width(&|v| at[v]));
+    }
 
     #[test]
     fn block_system_matches_dense_solve() {

@@ -201,8 +201,11 @@ enum GaussNewtonBlock {
     Edge(usize),
 }
 
+/// The multigrid's fine matrix, its rows in [`posegraph::sparse::bandwidth_ordering`]: free vertex
+/// `f` is row `at[f]`.
 struct AmgMatrix {
     a: posegraph::amg::Bsr<3>,
+    at: Vec<usize>,
     diag: Vec<usize>,
     edge: Vec<Option<(usize, usize)>>,
 }
@@ -428,7 +431,10 @@ impl rtr::Problem for PudqPgo {
                 f.solve_in_place(out);
             }
             (Preconditioner::None, _, _) => out.copy_from_slice(r),
-            (Preconditioner::Amg, _, Some(h)) => h.vcycle(r, out),
+            (Preconditioner::Amg, _, Some(h)) => {
+                let at = &self.amg_matrix.as_ref().expect("the hierarchy's matrix").at;
+                h.vcycle_ordered(r, out, at);
+            }
             // Jacobi, or Cholesky / AMG that failed at this point.
             _ => {
                 for (b, m) in self.jacobi.iter().enumerate() {
@@ -513,9 +519,20 @@ impl PudqPgo {
                     Some(pairs.len() - 1)
                 })
                 .collect::<Vec<_>>();
+            let mut at = vec![0; self.num_free];
+            for (row, f) in posegraph::sparse::bandwidth_ordering(self.num_free, &pairs)
+                .into_iter()
+                .enumerate()
+            {
+                at[f] = row;
+            }
+            for p in pairs.iter_mut() {
+                *p = (at[p.0], at[p.1]);
+            }
             let (a, diag, slots) = Bsr::symmetric_pattern(self.num_free, &pairs);
+            let diag = at.iter().map(|&row| diag[row]).collect();
             let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
-            AmgMatrix { a, diag, edge }
+            AmgMatrix { a, at, diag, edge }
         });
         m.a.clear();
         self.gauss_newton_blocks(|at, block| match at {
@@ -527,7 +544,8 @@ impl PudqPgo {
             }
         });
         self.factorizations += 1;
-        let rigid = std::mem::take(&mut self.rigid);
+        let mut rigid = std::mem::take(&mut self.rigid);
+        permute_blocks(&mut rigid, &m.at);
         let built = match self.amg.take() {
             // The matrix moves into the hierarchy and its predecessor comes back as the buffer.
             Some(mut h) => h.rebuild(std::mem::take(&mut m.a), rigid).map(|old| {
@@ -617,6 +635,14 @@ impl PudqPgo {
     /// at the last linearized point; requires the Cholesky preconditioner's pattern.
     pub fn gauss_newton_matrix(&self) -> Option<faer::sparse::SparseColMat<usize, f64>> {
         Some(self.pattern.as_ref()?.matrix(self.values.as_ref()?))
+    }
+}
+
+/// Moves `v[f]` to `v[at[f]]` (`at` a permutation).
+fn permute_blocks(v: &mut [Matrix3<f64>], at: &[usize]) {
+    let old = v.to_vec();
+    for (f, m) in old.into_iter().enumerate() {
+        v[at[f]] = m;
     }
 }
 
