@@ -551,26 +551,9 @@ impl<const B: usize> Amg<B> {
 
     /// `x = V(b)`: one symmetric V-cycle from a zero guess.
     pub fn vcycle(&self, b: &[f64], x: &mut [f64]) {
-        self.vcycle_at(b, x, None);
-    }
-
-    /// [`Amg::vcycle`] for vectors in another order of the block rows: block `f` of `b` and `x` is
-    /// the hierarchy's block row `at[f]`.
-    pub fn vcycle_ordered(&self, b: &[f64], x: &mut [f64], at: &[usize]) {
-        self.vcycle_at(b, x, Some(at));
-    }
-
-    fn vcycle_at(&self, b: &[f64], x: &mut [f64], at: Option<&[usize]>) {
         let mut guard = self.work.lock().unwrap_or_else(|e| e.into_inner());
         let work = &mut *guard;
-        match at {
-            None => work[0].b.copy_from_slice(b),
-            Some(at) => {
-                for (f, &h) in at.iter().enumerate() {
-                    work[0].b[B * h..B * h + B].copy_from_slice(&b[B * f..B * f + B]);
-                }
-            }
-        }
+        work[0].b.copy_from_slice(b);
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let w = &mut here[l];
@@ -600,14 +583,7 @@ impl<const B: usize> Amg<B> {
                 gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::Backward);
             }
         }
-        match at {
-            None => x.copy_from_slice(&work[0].x),
-            Some(at) => {
-                for (f, &h) in at.iter().enumerate() {
-                    x[B * f..B * f + B].copy_from_slice(&work[0].x[B * h..B * h + B]);
-                }
-            }
-        }
+        x.copy_from_slice(&work[0].x);
     }
 }
 

@@ -207,8 +207,9 @@ impl<const B: usize> BlockPatternBuilder<B> {
 
 /// A bandwidth-reducing order of the block graph of `pairs` (reverse Cuthill-McKee; `perm[k]` =
 /// the block placed k-th): neighbours get nearby indices, so sweeps over a matrix in this order read
-/// the vector near where they write. The multigrid's rows use it (a 10^6-pose solve 116 -> 108 s:
-/// in the poses' order a loop closure reads a block megabytes away).
+/// the vector near where they write. PUDQ-RTR renumbers the poses of a multigrid solve in it
+/// (`pudq_pgo::PudqPgo::in_bandwidth_order`: 10^6 poses 116 -> 87.5 s; in the poses' order a loop
+/// closure reads a block megabytes away).
 ///
 /// Each connected component starts from a pseudo-peripheral block (the last one reached by a
 /// breadth-first search from the last one reached from its first block) and is searched breadth

@@ -161,6 +161,9 @@ struct EdgeData {
 
 /// The PUDQ PGO problem (cost, gradient, Gauss-Newton Hessian, preconditioners) for [`rtr`].
 pub struct PudqPgo {
+    /// Position of each graph vertex in the problem's points, when [`PudqPgo::in_bandwidth_order`]
+    /// renumbered them.
+    order: Option<Vec<usize>>,
     edges: Vec<EdgeData>,
     /// Optimization-variable index of each vertex (`None` for the anchor).
     free: Vec<Option<usize>>,
@@ -201,11 +204,8 @@ enum GaussNewtonBlock {
     Edge(usize),
 }
 
-/// The multigrid's fine matrix, its rows in [`posegraph::sparse::bandwidth_ordering`]: free vertex
-/// `f` is row `at[f]`.
 struct AmgMatrix {
     a: posegraph::amg::Bsr<3>,
-    at: Vec<usize>,
     diag: Vec<usize>,
     edge: Vec<Option<(usize, usize)>>,
 }
@@ -269,6 +269,7 @@ impl PudqPgo {
         };
         let values = pattern.as_ref().map(|p| p.values());
         Ok(PudqPgo {
+            order: None,
             edges,
             num_free: n - 1,
             free,
@@ -322,6 +323,64 @@ impl PudqPgo {
         let ja = xi.mul_tangent_basis(&(jl * dr_dxi));
         let jb = xj.mul_tangent_basis(&(jl * a.q_left()));
         (log, ja, jb)
+    }
+
+    /// The problem with its vertices renumbered in [`posegraph::sparse::bandwidth_ordering`] of the
+    /// graph and its edges sorted by their endpoints, so that the per-edge loops and the multigrid's
+    /// sweeps read poses and vector blocks near the ones they write (in a map's pose order a loop
+    /// closure reaches megabytes away). Measured at 10^6 poses with the multigrid: solve 116 s in
+    /// pose order, 107 s with only the multigrid's rows renumbered, 87.5 s so. Its points are then in that
+    /// order ([`PudqPgo::to_problem_order`], [`PudqPgo::to_graph_order`]). Unchanged with the
+    /// Cholesky preconditioner, whose pattern is built in the graph's order.
+    pub fn in_bandwidth_order(mut self) -> Self {
+        if self.pattern.is_some() || self.order.is_some() {
+            return self;
+        }
+        let n = self.free.len();
+        let pairs: Vec<(usize, usize)> = self.edges.iter().map(|e| (e.i, e.j)).collect();
+        let perm = posegraph::sparse::bandwidth_ordering(n, &pairs);
+        let mut at = vec![0; n];
+        for (k, &v) in perm.iter().enumerate() {
+            at[v] = k;
+        }
+        let mut next = 0;
+        self.free = perm
+            .iter()
+            .map(|&v| {
+                self.free[v].map(|_| {
+                    next += 1;
+                    next - 1
+                })
+            })
+            .collect();
+        for e in self.edges.iter_mut() {
+            (e.i, e.j) = (at[e.i], at[e.j]);
+        }
+        self.edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
+        self.order = Some(at);
+        self
+    }
+
+    /// A point in graph vertex order as this problem's point.
+    pub fn to_problem_order(&self, x: &[Pudq]) -> Vec<Pudq> {
+        match &self.order {
+            None => x.to_vec(),
+            Some(at) => {
+                let mut y = x.to_vec();
+                for (v, &k) in at.iter().enumerate() {
+                    y[k] = x[v];
+                }
+                y
+            }
+        }
+    }
+
+    /// A point of this problem in graph vertex order.
+    pub fn to_graph_order(&self, y: &[Pudq]) -> Vec<Pudq> {
+        match &self.order {
+            None => y.to_vec(),
+            Some(at) => at.iter().map(|&k| y[k]).collect(),
+        }
     }
 
     fn tangent_index(&self, v: usize) -> Option<usize> {
@@ -431,10 +490,7 @@ impl rtr::Problem for PudqPgo {
                 f.solve_in_place(out);
             }
             (Preconditioner::None, _, _) => out.copy_from_slice(r),
-            (Preconditioner::Amg, _, Some(h)) => {
-                let at = &self.amg_matrix.as_ref().expect("the hierarchy's matrix").at;
-                h.vcycle_ordered(r, out, at);
-            }
+            (Preconditioner::Amg, _, Some(h)) => h.vcycle(r, out),
             // Jacobi, or Cholesky / AMG that failed at this point.
             _ => {
                 for (b, m) in self.jacobi.iter().enumerate() {
@@ -519,20 +575,9 @@ impl PudqPgo {
                     Some(pairs.len() - 1)
                 })
                 .collect::<Vec<_>>();
-            let mut at = vec![0; self.num_free];
-            for (row, f) in posegraph::sparse::bandwidth_ordering(self.num_free, &pairs)
-                .into_iter()
-                .enumerate()
-            {
-                at[f] = row;
-            }
-            for p in pairs.iter_mut() {
-                *p = (at[p.0], at[p.1]);
-            }
             let (a, diag, slots) = Bsr::symmetric_pattern(self.num_free, &pairs);
-            let diag = at.iter().map(|&row| diag[row]).collect();
             let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
-            AmgMatrix { a, at, diag, edge }
+            AmgMatrix { a, diag, edge }
         });
         m.a.clear();
         self.gauss_newton_blocks(|at, block| match at {
@@ -544,8 +589,7 @@ impl PudqPgo {
             }
         });
         self.factorizations += 1;
-        let mut rigid = std::mem::take(&mut self.rigid);
-        permute_blocks(&mut rigid, &m.at);
+        let rigid = std::mem::take(&mut self.rigid);
         let built = match self.amg.take() {
             // The matrix moves into the hierarchy and its predecessor comes back as the buffer.
             Some(mut h) => h.rebuild(std::mem::take(&mut m.a), rigid).map(|old| {
@@ -638,14 +682,6 @@ impl PudqPgo {
     }
 }
 
-/// Moves `v[f]` to `v[at[f]]` (`at` a permutation).
-fn permute_blocks(v: &mut [Matrix3<f64>], at: &[usize]) {
-    let old = v.to_vec();
-    for (f, m) in old.into_iter().enumerate() {
-        v[at[f]] = m;
-    }
-}
-
 /// Result of a PUDQ-RTR run.
 #[derive(Clone, Debug)]
 pub struct PgoResult {
@@ -708,16 +744,22 @@ pub fn solve(
     }
     let start = std::time::Instant::now();
     let mut problem = PudqPgo::new(graph, settings.information, settings.preconditioner)?;
+    if problem.preconditioner == Preconditioner::Amg {
+        problem = problem.in_bandwidth_order();
+    }
     problem.amg_settings = settings.amg;
     let setup_time_s = start.elapsed().as_secs_f64();
-    let x0: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let to_problem = |poses: &[Pose2], p: &PudqPgo| {
+        p.to_problem_order(&poses.iter().map(Pudq::from_pose).collect::<Vec<_>>())
+    };
+    let x0 = to_problem(init, &problem);
     let mut rs = settings.rtr.clone();
     if settings.scale_tolerances && rs.data_scale.is_none() {
-        let reference = settings.scale_reference.poses(graph, init);
-        let pudqs: Vec<Pudq> = reference.iter().map(Pudq::from_pose).collect();
-        rs.data_scale = Some(graph.data_scale(rtr::Problem::cost(&mut problem, &pudqs)));
+        let reference = to_problem(&settings.scale_reference.poses(graph, init), &problem);
+        rs.data_scale = Some(graph.data_scale(rtr::Problem::cost(&mut problem, &reference)));
     }
-    let report = rtr::solve(&mut problem, x0, &rs, observer)?;
+    let mut report = rtr::solve(&mut problem, x0, &rs, observer)?;
+    report.x = problem.to_graph_order(&report.x);
     let poses = report.x.iter().map(Pudq::to_pose).collect();
     Ok(PgoResult {
         poses,

@@ -334,3 +334,54 @@ fn bad_initial_estimates_are_errors() {
     bad[2].x = f64::NAN;
     assert!(solve(&g, &bad, &PgoSettings::default(), &mut rtr::Silent).is_err());
 }
+
+#[test]
+fn the_bandwidth_order_is_the_same_problem_renumbered() {
+    let (g, init) = random_graph(40, 30, 5);
+    let mut p0 = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    let mut p1 = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg)
+        .unwrap()
+        .in_bandwidth_order();
+    let at = p1.order.clone().expect("renumbered");
+    assert!(at.iter().enumerate().any(|(v, &k)| v != k));
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let y = p1.to_problem_order(&x);
+    assert_eq!(p1.to_graph_order(&y), x);
+    let (mut g0, mut g1) = (vec![0.0; p0.tangent_len()], vec![0.0; p1.tangent_len()]);
+    let (f0, f1) = (p0.linearize(&x, &mut g0), p1.linearize(&y, &mut g1));
+    assert!((f0 - f1).abs() <= 1e-12 * f0);
+    for v in 0..g.num_vertices() {
+        match (p0.free[v], p1.free[at[v]]) {
+            (Some(a), Some(b)) => {
+                for c in 0..3 {
+                    let (u, w) = (g0[3 * a + c], g1[3 * b + c]);
+                    assert!(
+                        (u - w).abs() <= 1e-9 * (1.0 + u.abs()),
+                        "vertex {v}: {u} vs {w}"
+                    );
+                }
+            }
+            (None, None) => {}
+            other => panic!("vertex {v}: anchor moved {other:?}"),
+        }
+    }
+    // Solved through `solve`, which renumbers for the multigrid: the Cholesky run's minimum (to a
+    // tight gradient tolerance), in the graph's vertex order.
+    let run = |preconditioner| {
+        let mut settings = PgoSettings {
+            preconditioner,
+            ..PgoSettings::default()
+        };
+        settings.rtr.grad_tol = 1e-9;
+        solve(&g, &init, &settings, &mut rtr::Silent).unwrap()
+    };
+    let (amg, chol) = (run(Preconditioner::Amg), run(Preconditioner::Cholesky));
+    assert_eq!(amg.report.stop, rtr::StopReason::GradientTolerance);
+    assert!((amg.report.cost - chol.report.cost).abs() <= 1e-12 * chol.report.cost);
+    for (a, b) in amg.poses.iter().zip(&chol.poses) {
+        assert!(
+            (a.x - b.x).abs() + (a.y - b.y).abs() < 1e-8,
+            "{a:?} vs {b:?}"
+        );
+    }
+}
