@@ -350,8 +350,8 @@ fn the_bandwidth_order_is_the_same_problem_renumbered() {
     let (mut g0, mut g1) = (vec![0.0; p0.tangent_len()], vec![0.0; p1.tangent_len()]);
     let (f0, f1) = (p0.linearize(&x, &mut g0), p1.linearize(&y, &mut g1));
     assert!((f0 - f1).abs() <= 1e-12 * f0);
-    for v in 0..g.num_vertices() {
-        match (p0.free[v], p1.free[at[v]]) {
+    for (v, &k) in at.iter().enumerate() {
+        match (p0.free[v], p1.free[k]) {
             (Some(a), Some(b)) => {
                 for c in 0..3 {
                     let (u, w) = (g0[3 * a + c], g1[3 * b + c]);
