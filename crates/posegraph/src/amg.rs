@@ -764,9 +764,12 @@ fn forward_sweep_with_residual<const B: usize>(
     debug_assert!(sweep != Sweep::Backward);
     for i in 0..a.rows {
         let (y, s) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
-        let mut d = [0.0; B];
-        for c in 0..B {
-            d[c] = y[c] - x[B * i + c];
+        // From zero the old x_i is 0, whatever `x` holds.
+        let mut d = y;
+        if sweep == Sweep::Forward {
+            for c in 0..B {
+                d[c] -= x[B * i + c];
+            }
         }
         x[B * i..B * i + B].copy_from_slice(&y);
         let mut own = s;
@@ -1104,11 +1107,28 @@ mod tests {
         let mut dinv = Vec::new();
         inverse_diagonal(&a, &mut dinv).unwrap();
         let b: Vec<f64> = (0..3 * a.rows()).map(|k| (k as f64).cos()).collect();
-        let (mut full, mut lower) = (vec![0.0; b.len()], vec![0.0; b.len()]);
+        // `lower` starts stale: a sweep from zero must not read it.
+        let (mut full, mut lower) = (vec![0.0; b.len()], vec![7.0; b.len()]);
         gauss_seidel(&a, &dinv, &b, &mut full, Sweep::Forward);
         gauss_seidel(&a, &dinv, &b, &mut lower, Sweep::FromZero);
         assert_eq!(full, lower);
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
+        // A V-cycle reuses its vectors: with one or two sweeps per side, the same right-hand side
+        // gives the same result after another one.
+        for sweeps in [1, 2] {
+            let settings = AmgSettings {
+                sweeps,
+                ..AmgSettings::default()
+            };
+            let null = vec![Matrix3::identity(); a.rows()];
+            let amg = Amg::new(a.clone(), null, settings).unwrap();
+            let other: Vec<f64> = b.iter().map(|v| 3.0 - v).collect();
+            let (mut first, mut between, mut again) = (vec![0.0; b.len()], b.clone(), b.clone());
+            amg.vcycle(&b, &mut first);
+            amg.vcycle(&other, &mut between);
+            amg.vcycle(&b, &mut again);
+            assert_eq!(first, again, "{sweeps} sweeps");
+        }
     }
 
     #[test]
@@ -1120,11 +1140,15 @@ mod tests {
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
         for sweep in [Sweep::FromZero, Sweep::Forward] {
-            let start: Vec<f64> = match sweep {
-                Sweep::FromZero => vec![0.0; n],
-                _ => (0..n).map(|k| (0.3 * k as f64).cos()).collect(),
+            // From zero the sweeps must not read what `x` held before (a V-cycle's stale vector).
+            let (start, stale): (Vec<f64>, Vec<f64>) = match sweep {
+                Sweep::FromZero => (vec![0.0; n], (0..n).map(|k| k as f64).collect()),
+                _ => {
+                    let x0: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).cos()).collect();
+                    (x0.clone(), x0)
+                }
             };
-            let (mut x, mut fused) = (start.clone(), start);
+            let (mut x, mut fused) = (start, stale);
             let mut r = vec![f64::NAN; n];
             gauss_seidel(&a, &dinv, &b, &mut x, sweep);
             forward_sweep_with_residual(&a, &dinv, &b, &mut fused, &mut r, sweep);

@@ -328,10 +328,11 @@ impl PudqPgo {
     /// The problem with its vertices renumbered in [`posegraph::sparse::bandwidth_ordering`] of the
     /// graph and its edges sorted by their endpoints, so that the per-edge loops and the multigrid's
     /// sweeps read poses and vector blocks near the ones they write (in a map's pose order a loop
-    /// closure reaches megabytes away). Measured at 10^6 poses with the multigrid: solve 116 s in
-    /// pose order, 107 s with only the multigrid's rows renumbered, 87.5 s so. Its points are then in that
-    /// order ([`PudqPgo::to_problem_order`], [`PudqPgo::to_graph_order`]). Unchanged with the
-    /// Cholesky preconditioner, whose pattern is built in the graph's order.
+    /// closure reaches megabytes away). [`solve`] applies it with the multigrid; measured there at
+    /// 10^6 poses: solve 116 s in pose order, 107 s with only the multigrid's rows renumbered, 87.5 s
+    /// with the whole problem. Its points are then in that order ([`PudqPgo::to_problem_order`],
+    /// [`PudqPgo::to_graph_order`]). Unchanged with the Cholesky preconditioner, whose pattern is
+    /// built in the graph's order.
     pub fn in_bandwidth_order(mut self) -> Self {
         if self.pattern.is_some() || self.order.is_some() {
             return self;
