@@ -2,7 +2,8 @@
 //! does not run benchmarks). The Gauss-Newton factorization of PUDQ-RTR at the chordal estimate
 //! (the symbolic analysis, whose METIS ordering the process caches after the first sample, and one
 //! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate; the same for
-//! the multigrid preconditioner (one recomputation of the hierarchy, one V-cycle, one solve).
+//! the multigrid preconditioner (one recomputation of the hierarchy, one V-cycle, one solve), on the
+//! problem renumbered as `pudq_pgo::solve` does for it.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pudq_pgo::{InformationModel, PgoSettings, Preconditioner, PudqPgo};
@@ -53,12 +54,17 @@ fn large(c: &mut Criterion) {
     );
     let s = PgoSettings {
         scale_reference: posegraph::ScaleReference::Start,
+        preconditioner: Preconditioner::Cholesky,
         ..Default::default()
     };
     group.bench_function("pudq-rtr solve from chordal", |b| {
         b.iter(|| pudq_pgo::solve(&g, black_box(&init), &s, &mut rtr::Silent).unwrap())
     });
-    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    // In the renumbered order `solve` uses with the multigrid.
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg)
+        .unwrap()
+        .in_bandwidth_order();
+    let x = p.to_problem_order(&x);
     p.linearize(&x, &mut grad);
     p.prepare_model();
     group.bench_function(
