@@ -79,7 +79,8 @@ pub enum Preconditioner {
     /// Sparse Cholesky factorization of the Gauss-Newton matrix (faer), refactored each iteration.
     Cholesky,
     /// One smoothed-aggregation multigrid V-cycle ([`posegraph::amg`]) of the Gauss-Newton matrix,
-    /// with the map's rigid motions as near-null space; its values are recomputed each iteration
+    /// with the map's rigid motions as near-null space; its values are recomputed each iteration,
+    /// and [`solve`] renumbers the problem for memory locality ([`PudqPgo::in_bandwidth_order`])
     /// (the fastest choice at 10^6 poses, measured; see README).
     Amg,
 }
