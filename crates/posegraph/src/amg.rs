@@ -794,13 +794,19 @@ fn forward_sweep_with_residual<const B: usize>(
 
 /// Greedy aggregation of the block graph (Vanek et al.'s three passes; every connection counts as
 /// strong): roots whose neighbours are all free take them; the rest join a neighbouring aggregate;
-/// leftovers form aggregates with their free neighbours.
+/// leftovers form aggregates with their free neighbours. Roots are tried by decreasing degree (ties
+/// in row order), so each covers as many rows as it can: on the 10^5-pose city level 1 has 12,509
+/// rows and 3.0e5 blocks instead of 18,729 and 5.9e5 in row order, for 51 tCG steps instead of 42
+/// and a solve of 4.65 s instead of 5.40 s. The aggregates are then numbered in the order of their
+/// first row, so the coarse levels keep the fine level's locality.
 fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
     const FREE: usize = usize::MAX;
     let n = a.rows();
     let mut agg = vec![FREE; n];
     let mut count = 0;
-    for i in 0..n {
+    let mut by_degree: Vec<usize> = (0..n).collect();
+    by_degree.sort_by_key(|&i| std::cmp::Reverse(a.ptr[i + 1] - a.ptr[i]));
+    for i in by_degree {
         if agg[i] == FREE && a.row(i).all(|(j, _)| agg[j] == FREE) {
             for (j, _) in a.row(i) {
                 agg[j] = count;
@@ -827,6 +833,15 @@ fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
             }
             count += 1;
         }
+    }
+    let mut label = vec![FREE; count];
+    let mut next = 0;
+    for g in agg.iter_mut() {
+        if label[*g] == FREE {
+            label[*g] = next;
+            next += 1;
+        }
+        *g = label[*g];
     }
     (agg, count)
 }
@@ -1163,6 +1178,40 @@ mod tests {
                     r[k]
                 );
             }
+        }
+    }
+
+    #[test]
+    fn aggregates_cover_every_row_connected_and_numbered_by_first_row() {
+        let mut rng = StdRng::seed_from_u64(9);
+        let side = 20;
+        let a = grid(side, &mut rng);
+        let (agg, count) = aggregate(&a);
+        assert!(count > 0 && count * 3 < a.rows(), "{count} aggregates");
+        // Numbered in the order of their first row: 0, then each new label is the next one.
+        let mut seen = 0;
+        for &g in &agg {
+            assert!(g <= seen && g < count, "label {g} after {seen} labels");
+            if g == seen {
+                seen += 1;
+            }
+        }
+        assert_eq!(seen, count);
+        // Each aggregate is connected in the matrix graph.
+        for g in 0..count {
+            let members: Vec<usize> = (0..a.rows()).filter(|&i| agg[i] == g).collect();
+            let mut reached = vec![members[0]];
+            let mut k = 0;
+            while k < reached.len() {
+                let i = reached[k];
+                k += 1;
+                for (j, _) in a.row(i) {
+                    if agg[j] == g && !reached.contains(&j) {
+                        reached.push(j);
+                    }
+                }
+            }
+            assert_eq!(reached.len(), members.len(), "aggregate {g}");
         }
     }
 
