@@ -795,10 +795,11 @@ fn forward_sweep_with_residual<const B: usize>(
 /// Greedy aggregation of the block graph (Vanek et al.'s three passes; every connection counts as
 /// strong): roots whose neighbours are all free take them; the rest join a neighbouring aggregate;
 /// leftovers form aggregates with their free neighbours. Roots are tried by decreasing degree (ties
-/// in row order), so each covers as many rows as it can: on the 10^5-pose city level 1 has 12,509
-/// rows and 3.0e5 blocks instead of 18,729 and 5.9e5 in row order, for 51 tCG steps instead of 42
-/// and a solve of 4.65 s instead of 5.40 s. The aggregates are then numbered in the order of their
-/// first row, so the coarse levels keep the fine level's locality.
+/// in row order), so each covers as many rows as it can; the aggregates are then numbered in the
+/// order of their first row, so the coarse levels keep the fine level's locality. On the 10^5-pose
+/// city level 1 has 12,509 rows and 3.0e5 blocks instead of 18,729 and 5.9e5 in row order (45 tCG
+/// steps instead of 42, solve 3.9-4.1 s instead of 5.2-5.4 s); at 10^6 126,573 rows and 3.0e6
+/// blocks instead of 188,763 and 5.9e6 (solve 87.5 -> 73.6 s).
 fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
     const FREE: usize = usize::MAX;
     let n = a.rows();
