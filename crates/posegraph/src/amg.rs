@@ -343,7 +343,7 @@ pub struct AmgSettings {
     /// Block rows from which the coarsest level is solved densely.
     pub coarse_blocks: usize,
     /// Gauss-Seidel sweeps before and after each coarse correction (2: measured at 10^6, solve
-    /// 147-152 s with 1, 131.6 s with 2, 144.7 s with 3; with today's renumbered, degree-first
+    /// 147-152 s with 1, 131.6 s with 2, 144.7 s with 3; with the renumbered, degree-first
     /// hierarchy 83.7 s, 73.6 s and 86.6 s).
     pub sweeps: usize,
     /// Damping `omega / rho(D^-1 A)` of the prolongator smoothing; `omega = 4/3` is the classic.
