@@ -225,7 +225,7 @@ impl<const B: usize> Bsr<B> {
 
     /// The values of the symmetric product `self * other` (e.g. `P^T (A P)`) into `out`: the
     /// lower triangle is computed, and each upper block is the transpose of its mirror
-    /// (`mirror[k]`, from [`Bsr::transpose`] of the symmetric pattern), and each diagonal block is
+    /// (`mirror[k]`, from [`Bsr::transpose_pattern`] of the symmetric pattern), and each diagonal block is
     /// symmetrized. Half the block products (the level-0 product at 10^5 poses: 48 ms instead of
     /// 53-60; it is bound by the traversal, not the products), and the result is exactly
     /// symmetric, as the symmetric V-cycle assumes.
@@ -1033,6 +1033,14 @@ mod tests {
         Bsr::symmetric(&diag, &off)
     }
 
+    /// [`grid`] from a seed, with its inverse diagonal blocks (the smoother's).
+    fn grid_and_inverse_diagonal(side: usize, seed: u64) -> (Bsr<3>, Vec<Matrix3<f64>>) {
+        let a = grid(side, &mut StdRng::seed_from_u64(seed));
+        let mut dinv = Vec::new();
+        inverse_diagonal(&a, &mut dinv).unwrap();
+        (a, dinv)
+    }
+
     #[test]
     fn block_products_match_dense_ones() {
         let mut rng = StdRng::seed_from_u64(1);
@@ -1119,10 +1127,7 @@ mod tests {
 
     #[test]
     fn a_sweep_from_zero_reading_the_lower_triangle_is_the_full_forward_sweep() {
-        let mut rng = StdRng::seed_from_u64(7);
-        let a = grid(9, &mut rng);
-        let mut dinv = Vec::new();
-        inverse_diagonal(&a, &mut dinv).unwrap();
+        let (a, dinv) = grid_and_inverse_diagonal(9, 7);
         let b: Vec<f64> = (0..3 * a.rows()).map(|k| (k as f64).cos()).collect();
         // `lower` starts stale: a sweep from zero must not read it.
         let (mut full, mut lower) = (vec![0.0; b.len()], vec![7.0; b.len()]);
@@ -1150,10 +1155,7 @@ mod tests {
 
     #[test]
     fn the_fused_forward_sweep_returns_the_residual_of_its_result() {
-        let mut rng = StdRng::seed_from_u64(8);
-        let a = grid(9, &mut rng);
-        let mut dinv = Vec::new();
-        inverse_diagonal(&a, &mut dinv).unwrap();
+        let (a, dinv) = grid_and_inverse_diagonal(9, 8);
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
         for sweep in [Sweep::FromZero, Sweep::Forward] {

@@ -43,7 +43,7 @@ fn parallelism() -> Par {
 /// Pattern of a symmetric matrix made of `B x B` blocks; only the lower triangle is stored.
 ///
 /// Blocks are addressed by the slot returned from [`BlockPattern::diagonal`] /
-/// [`BlockPattern::push_off_diagonal`]; values are accumulated in a [`BlockValues`] and summed by
+/// [`BlockPatternBuilder::push_off_diagonal`]; values are accumulated in a [`BlockValues`] and summed by
 /// faer (duplicates, e.g. parallel edges, are allowed).
 #[derive(Clone)]
 pub struct BlockPattern<const B: usize> {
@@ -182,10 +182,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
                 .iter()
                 .flat_map(|&b| (0..B).map(move |r| b * B + r))
                 .collect();
-            let mut inv = vec![0usize; n];
-            for (k, &p) in fwd.iter().enumerate() {
-                inv[p] = k;
-            }
+            let inv = inverse_permutation(&fwd);
             let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
             factorize_symbolic_cholesky(
                 symbolic.as_ref(),
@@ -258,6 +255,15 @@ pub fn bandwidth_ordering(nblocks: usize, pairs: &[(usize, usize)]) -> Vec<usize
     }
     order.reverse();
     order
+}
+
+/// The inverse of a permutation: `at[perm[k]] = k` (where each element went).
+pub fn inverse_permutation(perm: &[usize]) -> Vec<usize> {
+    let mut at = vec![0; perm.len()];
+    for (k, &v) in perm.iter().enumerate() {
+        at[v] = k;
+    }
+    at
 }
 
 /// The block graph (CSR, no self loops, no repeated neighbours) of a pattern's block pairs.
@@ -573,10 +579,7 @@ mod tests {
         let mut sorted = perm.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..n).collect::<Vec<_>>());
-        let mut at = vec![0; n];
-        for (k, &v) in perm.iter().enumerate() {
-            at[v] = k;
-        }
+        let at = inverse_permutation(&perm);
         let width = |at: &dyn Fn(usize) -> usize| {
             pairs
                 .iter()

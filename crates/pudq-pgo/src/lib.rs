@@ -341,10 +341,7 @@ impl PudqPgo {
         let n = self.free.len();
         let pairs: Vec<(usize, usize)> = self.edges.iter().map(|e| (e.i, e.j)).collect();
         let perm = posegraph::sparse::bandwidth_ordering(n, &pairs);
-        let mut at = vec![0; n];
-        for (k, &v) in perm.iter().enumerate() {
-            at[v] = k;
-        }
+        let at = posegraph::sparse::inverse_permutation(&perm);
         let mut next = 0;
         self.free = perm
             .iter()
