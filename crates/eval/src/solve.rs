@@ -45,6 +45,10 @@ pub(crate) struct SolveArgs {
     /// lm-se2 only: lm (Levenberg-Marquardt) or gn (Gauss-Newton).
     #[arg(long, value_enum, default_value_t = lm::Method::LevenbergMarquardt)]
     lm_method: lm::Method,
+    /// lm-se2 only: how the damped normal equations are solved (`auto`: cholesky for small
+    /// factorizations, amg-preconditioned CG for large maps).
+    #[arg(long, value_enum, default_value_t = lm::LinearSolver::Auto)]
+    lm_linear_solver: lm::LinearSolver,
     /// tCG preconditioner (`auto`: cholesky for small factorizations, amg for large maps; `none` is
     /// the paper's unpreconditioned method).
     #[arg(long, value_enum, default_value_t = Preconditioner::Auto)]
@@ -111,7 +115,7 @@ pub(crate) fn print_iteration(i: &rtr::IterInfo) -> bool {
         );
     } else {
         println!(
-            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  {}  rho {:+.3e}  radius {:.3e}  inner {:>4}  {:?}",
+            "iter {:>4}  cost {:.10e}  |grad| {:.4e}  {}  rho {:+.3e}  radius {:.3e}  inner {:>4}{}",
             i.k,
             i.cost,
             i.grad_norm,
@@ -119,7 +123,8 @@ pub(crate) fn print_iteration(i: &rtr::IterInfo) -> bool {
             i.rho,
             i.radius,
             i.inner_iterations,
-            i.tcg_stop.expect("set after iteration 0")
+            // LM-SE2 has no tCG.
+            i.tcg_stop.map_or(String::new(), |s| format!("  {s:?}"))
         );
     }
     true
@@ -351,6 +356,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         grad_tol: a.grad_tol,
         max_iterations: a.max_iterations.min(100_000),
         scale_reference: scale_reference(a.init),
+        linear_solver: a.lm_linear_solver,
         ..Default::default()
     };
     let mut printer = print_iteration;
@@ -359,14 +365,18 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
     let r = lm::solve(g, &init, &s, observer)?;
     let p = &r.profile;
     println!(
-        "{}: {} init {:.4} s; lm-se2 ({} information, {}): {} iterations, {} factorizations, cost {:.10e}, |grad| {:.3e}, {:.4} s (symbolic {:.4}, linearize {:.4}, factor {:.4}, solve {:.4}, evaluate {:.4}), stop: {}",
+        "{}: {} init {:.4} s; lm-se2 ({} information, {}, {}): {} iterations, {} factorizations{}, cost {:.10e}, |grad| {:.3e}, {:.4} s (symbolic {:.4}, linearize {:.4}, factor {:.4}, solve {:.4}, evaluate {:.4}), stop: {}",
         a.input.display(),
         a.init.name(),
         init_s,
         a.information.name(),
         a.lm_method.name(),
+        r.linear_solver.name(),
         r.report.iterations,
         r.factorizations,
+        r.cg_iterations
+            .map(|c| format!(" ({c} CG steps)"))
+            .unwrap_or_default(),
         r.report.cost,
         r.report.grad_norm,
         p.total,
@@ -384,6 +394,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         "solver": "lm-se2", "iterations": r.report.iterations, "inner_iterations": r.factorizations,
         "cost": r.report.cost, "grad_norm": r.report.grad_norm, "time_s": p.total, "stop": r.report.stop.name(),
         "init": a.init.name(), "init_time_s": init_s, "information": a.information.name(), "method": a.lm_method.name(),
+        "linear_solver": r.linear_solver.name(), "cg_iterations": r.cg_iterations,
         "profile": {"symbolic": p.symbolic, "linearize": p.linearize, "factor": p.factor, "solve": p.solve, "evaluate": p.evaluate},
     });
     Ok((r.poses, summary))

@@ -1322,4 +1322,50 @@ fn auto_preconditioner_picks_cholesky_or_multigrid_by_factor_cost() {
         chol["cost"].as_f64().unwrap(),
     );
     assert!((a - c).abs() <= 1e-9 * c, "{a} vs {c}");
+    // LM-SE2's linear solver follows the same rule: CG with the multigrid on the city, reaching
+    // the factorization's minimum.
+    let lm = |input: &str, linear: &str| {
+        summary(&pgo(&[
+            "solve",
+            "--solver",
+            "lm-se2",
+            "--input",
+            input,
+            "--lm-linear-solver",
+            linear,
+        ]))
+    };
+    let (auto, chol) = (lm(&city, "auto"), lm(&city, "cholesky"));
+    assert_eq!(auto["linear_solver"], "amg");
+    assert!(auto["cg_iterations"].as_u64().unwrap() >= auto["iterations"].as_u64().unwrap());
+    assert_eq!(chol["linear_solver"], "cholesky");
+    assert!(chol["cg_iterations"].is_null());
+    let (a, c) = (
+        auto["cost"].as_f64().unwrap(),
+        chol["cost"].as_f64().unwrap(),
+    );
+    assert!((a - c).abs() <= 1e-9 * c, "{a} vs {c}");
+    assert_eq!(lm(&data("M3500_1"), "auto")["linear_solver"], "cholesky");
+}
+
+/// `--verbose` prints one line per iteration for every local solver (LM-SE2 has no tCG stop).
+#[test]
+fn verbose_solves_print_each_iteration() {
+    for solver in ["pudq-rtr", "lm-se2"] {
+        let out = pgo(&[
+            "solve",
+            "--solver",
+            solver,
+            "--input",
+            &data("M3500_1"),
+            "--verbose",
+        ]);
+        assert!(out.status.success(), "{solver}: {}", stderr(&out));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("iter    1  cost"), "{solver}: {text}");
+        assert!(
+            text.lines().all(|l| l == l.trim_end()),
+            "{solver}: trailing spaces"
+        );
+    }
 }

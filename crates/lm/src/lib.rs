@@ -19,13 +19,16 @@
 //! `de/dd_i = -J_r^-1(e) Ad(T_ij^-1)`, `T_ij = x_i^-1 x_j` (checked by central differences). Normal
 //! equations over the non-anchor poses, `(H + lambda D) d = -g` with `D = diag(H)` (Marquardt scaling,
 //! as Ceres), solved by faer's sparse Cholesky whose symbolic analysis (AMD ordering) is done once and
-//! reused every iteration. The damping follows Nielsen (1999): on an accepted step
+//! reused every iteration, or on large maps ([`LinearSolver::Auto`]) by CG preconditioned with a
+//! smoothed-aggregation multigrid V-cycle, stopped early (inexact LM: 10^6 poses 207 -> 87 s, see
+//! README). The damping follows Nielsen (1999): on an accepted step
 //! `lambda *= max(1/3, 1 - (2 rho - 1)^3)`, `nu = 2`; on a rejected one `lambda *= nu`, `nu *= 2`.
 //! Gauss-Newton is `lambda = 0` with every step taken.
 #![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Vector3};
-use posegraph::sparse::{BlockPattern, BlockPatternBuilder, SpdFactor};
+use posegraph::amg::{Amg, AmgSettings, Bsr, CgError, pcg};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use pudq::{Pose2, euclidean_to_pudq_info, pudq_to_se2_info};
 use std::time::Instant;
@@ -97,6 +100,8 @@ pub struct LmSettings {
     /// Which estimate judges the data's scale. Default [`posegraph::ScaleReference::Chordal`]; pass
     /// `Start` when the initial estimate is the chordal initialization.
     pub scale_reference: posegraph::ScaleReference,
+    /// How the damped normal equations are solved. Default [`LinearSolver::Auto`].
+    pub linear_solver: LinearSolver,
 }
 
 impl Default for LmSettings {
@@ -110,6 +115,7 @@ impl Default for LmSettings {
             max_iterations: 200,
             scale_tolerances: true,
             scale_reference: posegraph::ScaleReference::Chordal,
+            linear_solver: LinearSolver::Auto,
         }
     }
 }
@@ -128,13 +134,13 @@ pub enum LmError {
 /// Where the time went, seconds.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Profile {
-    /// Symbolic analysis (once).
+    /// Symbolic analysis, or the multigrid's pattern and renumbering (once).
     pub symbolic: f64,
     /// Residuals, Jacobians and assembly of `H`, `g`.
     pub linearize: f64,
-    /// Numeric Cholesky factorizations.
+    /// Numeric Cholesky factorizations, or multigrid hierarchies.
     pub factor: f64,
-    /// Triangular solves.
+    /// Triangular solves, or the CG iterations.
     pub solve: f64,
     /// Cost evaluations of trial points and retractions.
     pub evaluate: f64,
@@ -151,8 +157,12 @@ pub struct LmResult {
     pub report: rtr::Report<()>,
     /// Time profile.
     pub profile: Profile,
-    /// Numeric factorizations done.
+    /// Numeric factorizations done (with [`LinearSolver::Amg`]: hierarchies built).
     pub factorizations: usize,
+    /// The linear solver used ([`LinearSolver::Auto`] resolved).
+    pub linear_solver: LinearSolver,
+    /// CG steps over all iterations ([`LinearSolver::Amg`] only).
+    pub cg_iterations: Option<usize>,
 }
 
 /// SE(2) right Jacobian `J_r(xi)` in `(rho_x, rho_y, theta)` order (Sola et al., "A micro Lie theory",
@@ -218,12 +228,45 @@ pub fn edge_weight(info: &Matrix3<f64>, z: &Pose2, w: Weights) -> Result<Matrix3
     })
 }
 
-/// The LM problem: edges, weights, and the sparse pattern.
+/// How the damped normal equations are solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum LinearSolver {
+    /// [`LinearSolver::Cholesky`] when one factorization costs at most
+    /// [`posegraph::sparse::AUTO_MAX_FACTOR_FLOPS`] and there are at most
+    /// [`posegraph::sparse::ND_MIN_BLOCKS`] poses (every published trial), else
+    /// [`LinearSolver::Amg`]: the rule of PUDQ-RTR's `auto` preconditioner.
+    #[default]
+    Auto,
+    /// faer's sparse Cholesky, refactored every iteration (what GTSAM, g2o and Ceres do by default).
+    Cholesky,
+    /// Inexact LM: CG preconditioned by one smoothed-aggregation V-cycle of the damped matrix
+    /// ([`posegraph::amg`], the map's rigid motions as near-null space), stopped at the relative
+    /// residual `eta_k = min(0.1, sqrt(|g_k| / |g_0|))` (Eisenstat & Walker's forcing: loose far
+    /// from the minimum, tight near it). Rows are renumbered for memory locality.
+    Amg,
+}
+
+impl LinearSolver {
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            LinearSolver::Auto => "auto",
+            LinearSolver::Cholesky => "cholesky",
+            LinearSolver::Amg => "amg",
+        }
+    }
+}
+
+/// The most CG steps of one [`LinearSolver::Amg`] step (the iterate is used when they run out: CG
+/// iterates from zero are descent steps).
+pub const AMG_MAX_CG: usize = 500;
+
+/// The LM problem: edges, weights, and where each free pose's unknowns sit.
 struct Problem<'a> {
     graph: &'a PoseGraph,
     omega: Vec<Matrix3<f64>>,
-    pattern: BlockPattern<3>,
-    slots: Vec<Option<(usize, bool)>>,
+    /// Per vertex: its block row in the normal equations (`None` for the anchor).
+    row: Vec<Option<usize>>,
 }
 
 impl Problem<'_> {
@@ -243,6 +286,269 @@ impl Problem<'_> {
             .sum::<rtr::CompensatedSum>()
             .value()
     }
+}
+
+/// The off-diagonal blocks of `H` and the back end that solves the damped system.
+enum Normal {
+    Cholesky {
+        pattern: BlockPattern<3>,
+        /// Per edge: slot and transposition flag of its `(i, j)` block, if both ends are free.
+        slots: Vec<Option<(usize, bool)>>,
+        values: BlockValues<3>,
+        factor: Option<SpdFactor>,
+    },
+    Amg(Box<AmgNormal>),
+}
+
+struct AmgNormal {
+    /// `H` without its diagonal blocks, at the current linearization point.
+    h: Bsr<3>,
+    diag: Vec<usize>,
+    /// Per edge between free poses: the slots of its `(i, j)` and `(j, i)` blocks.
+    edge: Vec<Option<(usize, usize)>>,
+    /// A matrix of `h`'s pattern for the next damped system (the hierarchy's previous one).
+    spare: Option<Bsr<3>>,
+    hierarchy: Option<Amg<3>>,
+    cg_iterations: usize,
+}
+
+/// The outcome of one damped solve.
+enum Step {
+    /// `delta` holds the step; the predicted decrease of the undamped quadratic model.
+    Ok { predicted: f64 },
+    /// The damped matrix is not positive definite: damp more.
+    Indefinite,
+}
+
+/// Seconds since `t`, added to `into`.
+fn lap(t: Instant, into: &mut f64) {
+    *into += t.elapsed().as_secs_f64();
+}
+
+impl Normal {
+    fn clear(&mut self) {
+        match self {
+            Normal::Cholesky { values, .. } => values.clear(),
+            Normal::Amg(m) => m.h.clear(),
+        }
+    }
+
+    /// Adds `hij` as the `(i, j)` block of edge `k`.
+    fn add_edge(&mut self, k: usize, hij: &Matrix3<f64>) {
+        match self {
+            Normal::Cholesky { slots, values, .. } => {
+                if let Some((slot, transposed)) = slots[k] {
+                    values.add(slot, &if transposed { hij.transpose() } else { *hij });
+                }
+            }
+            Normal::Amg(m) => {
+                if let Some((ij, ji)) = m.edge[k] {
+                    m.h.add(ij, hij);
+                    m.h.add(ji, &hij.transpose());
+                }
+            }
+        }
+    }
+
+    /// Solves `(H + lambda D) delta = -g` with `D = diag(H)` (floored at 1e-12), `H`'s diagonal
+    /// blocks in `diag`; `null` gives the multigrid's near-null space and `eta` its tolerance. The
+    /// factorization (or hierarchy) and solve times go to `prof`.
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        diag: &[Matrix3<f64>],
+        lambda: f64,
+        g: &[f64],
+        delta: &mut [f64],
+        null: impl FnOnce() -> Vec<Matrix3<f64>>,
+        eta: f64,
+        prof: &mut Profile,
+    ) -> Step {
+        let t = Instant::now();
+        let damped = |d: &Matrix3<f64>| {
+            let mut m = *d;
+            for c in 0..3 {
+                m[(c, c)] += lambda * d[(c, c)].max(1e-12);
+            }
+            m
+        };
+        let gd = |delta: &[f64]| g.iter().zip(delta).map(|(a, b)| a * b).sum::<f64>();
+        // lambda delta^T D delta.
+        let dd = |delta: &[f64]| {
+            let mut s = 0.0;
+            for (a, d) in diag.iter().enumerate() {
+                for c in 0..3 {
+                    s += lambda * d[(c, c)].max(1e-12) * delta[3 * a + c] * delta[3 * a + c];
+                }
+            }
+            s
+        };
+        match self {
+            Normal::Cholesky {
+                pattern,
+                values,
+                factor,
+                ..
+            } => {
+                let mut a = values.clone();
+                for (i, d) in diag.iter().enumerate() {
+                    a.add(pattern.diagonal(i), &damped(d));
+                }
+                let ok = match factor {
+                    Some(f) => pattern.refactor(&a, f).is_ok(),
+                    None => match pattern.factor(&a) {
+                        Ok(f) => {
+                            *factor = Some(f);
+                            true
+                        }
+                        Err(_) => false,
+                    },
+                };
+                lap(t, &mut prof.factor);
+                let Some(f) = factor.as_ref().filter(|_| ok) else {
+                    return Step::Indefinite;
+                };
+                let t = Instant::now();
+                delta.iter_mut().zip(g).for_each(|(d, gv)| *d = -gv);
+                f.solve_in_place(delta);
+                lap(t, &mut prof.solve);
+                // With the exact step: -g.d - 1/2 d.H d = 1/2 d.(lambda D d) - 1/2 g.d.
+                Step::Ok {
+                    predicted: 0.5 * (dd(delta) - gd(delta)),
+                }
+            }
+            Normal::Amg(m) => {
+                let mut a = match m.spare.take() {
+                    Some(mut a) => {
+                        a.copy_values_from(&m.h);
+                        a
+                    }
+                    None => m.h.clone(),
+                };
+                for (i, d) in diag.iter().enumerate() {
+                    a.set(m.diag[i], &damped(d));
+                }
+                let built = match m.hierarchy.take() {
+                    Some(mut h) => h.rebuild(a, null()).map(|old| {
+                        m.spare = Some(old);
+                        h
+                    }),
+                    None => Amg::new(a, null(), AmgSettings::default()),
+                };
+                lap(t, &mut prof.factor);
+                let Ok(h) = built else {
+                    return Step::Indefinite;
+                };
+                let t = Instant::now();
+                let b: Vec<f64> = g.iter().map(|v| -v).collect();
+                let result = pcg(
+                    h.matrix(),
+                    |r, z| h.vcycle(r, z),
+                    &b,
+                    delta,
+                    eta,
+                    AMG_MAX_CG,
+                );
+                m.cg_iterations += match result {
+                    Ok(k) | Err(CgError::NotConverged(k)) => k,
+                    Err(CgError::Indefinite(_)) => {
+                        m.hierarchy = Some(h);
+                        lap(t, &mut prof.solve);
+                        return Step::Indefinite;
+                    }
+                };
+                // The step is inexact: -g.d - 1/2 d.H d with d.H d = d.A d - lambda d.D d.
+                let mut ad = vec![0.0; delta.len()];
+                h.matrix().mul_vec(delta, &mut ad);
+                let dad: f64 = ad.iter().zip(delta.iter()).map(|(p, q)| p * q).sum();
+                m.hierarchy = Some(h);
+                lap(t, &mut prof.solve);
+                Step::Ok {
+                    predicted: -gd(delta) - 0.5 * (dad - dd(delta)),
+                }
+            }
+        }
+    }
+
+    /// Hierarchies built or factorizations done so far are counted by the caller; CG steps here.
+    fn cg_iterations(&self) -> Option<usize> {
+        match self {
+            Normal::Cholesky { .. } => None,
+            Normal::Amg(m) => Some(m.cg_iterations),
+        }
+    }
+}
+
+/// Chooses the back end ([`LinearSolver::Auto`]'s rule) and numbers the rows: the free index for
+/// Cholesky (whose ordering is its own), a bandwidth-reducing order for the multigrid.
+fn normal_equations(
+    graph: &PoseGraph,
+    solver: LinearSolver,
+) -> Result<(Normal, Vec<Option<usize>>, LinearSolver), GraphError> {
+    let n = graph.num_vertices();
+    let nf = n - 1;
+    let free: Vec<Option<usize>> = (0..n).map(|v| graph.free_index(v)).collect();
+    let wants_pattern = match solver {
+        LinearSolver::Cholesky => true,
+        LinearSolver::Auto => n <= posegraph::sparse::ND_MIN_BLOCKS,
+        LinearSolver::Amg => false,
+    };
+    if wants_pattern {
+        let mut builder = BlockPatternBuilder::<3>::new(nf.max(1));
+        let slots = graph
+            .edges
+            .iter()
+            .map(|e| match (free[e.i], free[e.j]) {
+                (Some(a), Some(b)) => Some(builder.push_off_diagonal(a, b)),
+                _ => None,
+            })
+            .collect();
+        let pattern = builder.build().map_err(GraphError::LinearAlgebra)?;
+        if solver == LinearSolver::Cholesky
+            || pattern.factor_flops() <= posegraph::sparse::AUTO_MAX_FACTOR_FLOPS
+        {
+            let values = pattern.values();
+            let normal = Normal::Cholesky {
+                pattern,
+                slots,
+                values,
+                factor: None,
+            };
+            return Ok((normal, free, LinearSolver::Cholesky));
+        }
+    }
+    // Rows in reverse Cuthill-McKee order of the free poses.
+    let pairs: Vec<(usize, usize)> = graph
+        .edges
+        .iter()
+        .filter_map(|e| Some((free[e.i]?, free[e.j]?)))
+        .collect();
+    let at =
+        posegraph::sparse::inverse_permutation(&posegraph::sparse::bandwidth_ordering(nf, &pairs));
+    let row: Vec<Option<usize>> = free.iter().map(|f| f.map(|f| at[f])).collect();
+    let mut pairs = Vec::new();
+    let edge_pair: Vec<Option<usize>> = graph
+        .edges
+        .iter()
+        .map(|e| {
+            pairs.push((row[e.i]?, row[e.j]?));
+            Some(pairs.len() - 1)
+        })
+        .collect();
+    let (h, diag, pslots) = Bsr::symmetric_pattern(nf, &pairs);
+    let edge = edge_pair
+        .into_iter()
+        .map(|k| k.map(|k| pslots[k]))
+        .collect();
+    let normal = Normal::Amg(Box::new(AmgNormal {
+        h,
+        diag,
+        edge,
+        spare: None,
+        hierarchy: None,
+        cg_iterations: 0,
+    }));
+    Ok((normal, row, LinearSolver::Amg))
 }
 
 /// Solves from `init`.
@@ -268,27 +574,11 @@ pub fn solve(
         .map(|e| edge_weight(&e.information, &e.measurement, settings.weights))
         .collect::<Result<Vec<_>, _>>()?;
     let nf = n - 1;
-    let mut builder = BlockPatternBuilder::<3>::new(nf.max(1));
-    let slots = graph
-        .edges
-        .iter()
-        .map(|e| match (graph.free_index(e.i), graph.free_index(e.j)) {
-            (Some(a), Some(b)) => Some(builder.push_off_diagonal(a, b)),
-            _ => None,
-        })
-        .collect();
-    let pattern = builder.build().map_err(GraphError::LinearAlgebra)?;
-    let problem = Problem {
-        graph,
-        omega,
-        pattern,
-        slots,
-    };
+    let (mut normal, row, linear_solver) = normal_equations(graph, settings.linear_solver)?;
+    let problem = Problem { graph, omega, row };
     prof.symbolic = start.elapsed().as_secs_f64();
 
     let mut x = init.to_vec();
-    let mut values = problem.pattern.values();
-    let mut factor: Option<SpdFactor> = None;
     let mut g = vec![0.0; 3 * nf];
     let mut diag = vec![Matrix3::zeros(); nf];
     let mut history = Vec::new();
@@ -296,12 +586,10 @@ pub fn solve(
     let mut factorizations = 0;
     let mut k = 0;
     let mut stop = None;
-    // Linearize at x: H (in `values`, without damping), g, cost; returns (cost, |g|).
-    let linearize = |x: &[Pose2],
-                     values: &mut posegraph::sparse::BlockValues<3>,
-                     g: &mut [f64],
-                     diag: &mut [Matrix3<f64>]| {
-        values.clear();
+    // Linearize at x: H's off-diagonal blocks (in `normal`) and diagonal blocks, g, cost; returns
+    // (cost, |g|).
+    let linearize = |x: &[Pose2], normal: &mut Normal, g: &mut [f64], diag: &mut [Matrix3<f64>]| {
+        normal.clear();
         g.iter_mut().for_each(|v| *v = 0.0);
         diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
         let mut f = rtr::CompensatedSum::default();
@@ -310,7 +598,7 @@ pub fn solve(
             let (r, ja, jb) = edge_jacobians(&e.measurement, &x[e.i], &x[e.j]);
             let w = o * r;
             f.add(0.5 * r.dot(&w));
-            let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+            let (fi, fj) = (problem.row[e.i], problem.row[e.j]);
             if let Some(a) = fi {
                 let gi = ja.transpose() * w;
                 g[3 * a..3 * a + 3]
@@ -327,9 +615,8 @@ pub fn solve(
                     .for_each(|(s, v)| *s += v);
                 diag[b] += jb.transpose() * o * jb;
             }
-            if let Some((slot, transposed)) = problem.slots[k] {
-                let hij = ja.transpose() * o * jb;
-                values.add(slot, &if transposed { hij.transpose() } else { hij });
+            if fi.is_some() && fj.is_some() {
+                normal.add_edge(k, &(ja.transpose() * o * jb));
             }
         }
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -344,8 +631,9 @@ pub fn solve(
         settings.grad_tol
     };
     let t = Instant::now();
-    let (mut f, mut gnorm) = linearize(&x, &mut values, &mut g, &mut diag);
+    let (mut f, mut gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
     prof.linearize += t.elapsed().as_secs_f64();
+    let g0 = gnorm;
     if settings.method == Method::LevenbergMarquardt {
         lambda = settings.lambda0;
     }
@@ -379,58 +667,39 @@ pub fn solve(
             break;
         }
         k += 1;
-        // Damped system: diagonal blocks are added here (D = diag(H), scaled by lambda).
-        let t = Instant::now();
-        let mut damped = values.clone();
-        for (a, d) in diag.iter().enumerate() {
-            let mut m = *d;
-            for c in 0..3 {
-                m[(c, c)] += lambda * d[(c, c)].max(1e-12);
-            }
-            damped.add(problem.pattern.diagonal(a), &m);
-        }
-        let ok = match &mut factor {
-            Some(fct) => problem.pattern.refactor(&damped, fct).is_ok(),
-            None => match problem.pattern.factor(&damped) {
-                Ok(fct) => {
-                    factor = Some(fct);
-                    true
+        let cg_before = normal.cg_iterations().unwrap_or(0);
+        // The map's rigid motions in each pose's right-perturbation coordinates: a global
+        // `Exp(xi) x_v` is `x_v Exp(Ad(x_v^-1) xi)`.
+        let null = || {
+            let mut blocks = vec![Matrix3::zeros(); nf];
+            for (v, p) in x.iter().enumerate() {
+                if let Some(a) = problem.row[v] {
+                    blocks[a] = adjoint(&p.inverse());
                 }
-                Err(_) => false,
-            },
-        };
-        factorizations += 1;
-        prof.factor += t.elapsed().as_secs_f64();
-        if !ok {
-            // Not positive definite: more damping (GN falls back to LM damping here).
-            lambda = if lambda > 0.0 {
-                lambda * nu
-            } else {
-                settings.lambda0
-            };
-            nu *= 2.0;
-            continue;
-        }
-        let t = Instant::now();
-        delta.iter_mut().zip(&g).for_each(|(d, gv)| *d = -gv);
-        if let Some(fct) = &factor {
-            fct.solve_in_place(&mut delta);
-        }
-        prof.solve += t.elapsed().as_secs_f64();
-        // Predicted decrease of the undamped quadratic model: -g.d - 1/2 d.H d = 1/2 d.(lambda D d) - 1/2 g.d
-        let gd: f64 = g.iter().zip(&delta).map(|(a, b)| a * b).sum();
-        let mut dd = 0.0;
-        for (a, d) in diag.iter().enumerate() {
-            for c in 0..3 {
-                dd += lambda * d[(c, c)].max(1e-12) * delta[3 * a + c] * delta[3 * a + c];
             }
-        }
-        let predicted = 0.5 * (dd - gd);
+            blocks
+        };
+        let eta = (gnorm / g0.max(f64::MIN_POSITIVE)).sqrt().min(0.1);
+        let step = normal.solve(&diag, lambda, &g, &mut delta, null, eta, &mut prof);
+        factorizations += 1;
+        let predicted = match step {
+            Step::Ok { predicted } => predicted,
+            Step::Indefinite => {
+                // Not positive definite: more damping (GN falls back to LM damping here).
+                lambda = if lambda > 0.0 {
+                    lambda * nu
+                } else {
+                    settings.lambda0
+                };
+                nu *= 2.0;
+                continue;
+            }
+        };
         let t = Instant::now();
         let x_new: Vec<Pose2> = x
             .iter()
             .enumerate()
-            .map(|(v, p)| match graph.free_index(v) {
+            .map(|(v, p)| match problem.row[v] {
                 Some(a) => p.compose(&Pose2::exp(&Vector3::new(
                     delta[3 * a],
                     delta[3 * a + 1],
@@ -451,7 +720,7 @@ pub fn solve(
             let f_old = f;
             x = x_new;
             let t = Instant::now();
-            (f, gnorm) = linearize(&x, &mut values, &mut g, &mut diag);
+            (f, gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
             prof.linearize += t.elapsed().as_secs_f64();
             if settings.method == Method::LevenbergMarquardt {
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
@@ -476,7 +745,7 @@ pub fn solve(
             radius: used_lambda,
             rho,
             accepted,
-            inner_iterations: 1,
+            inner_iterations: normal.cg_iterations().map_or(1, |c| c - cg_before),
             tcg_stop: None,
         };
         if !observer.observe(&info) && stop.is_none() {
@@ -500,6 +769,8 @@ pub fn solve(
         },
         profile: prof,
         factorizations,
+        linear_solver,
+        cg_iterations: normal.cg_iterations(),
     })
 }
 

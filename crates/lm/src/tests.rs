@@ -54,6 +54,69 @@ fn jacobians_match_central_differences() {
 }
 
 #[test]
+fn rigid_motions_of_the_map_are_in_the_kernel_of_every_edge_jacobian() {
+    // The multigrid's near-null space: moving every pose by one Exp(xi) on the left leaves each
+    // residual unchanged, and in right-perturbation coordinates that motion is Ad(x_v^-1) xi.
+    let mut rng = StdRng::seed_from_u64(6);
+    let mut pose = || {
+        Pose2::new(
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-3.1..3.1),
+        )
+    };
+    for _ in 0..100 {
+        let (xi, xj, noise) = (pose(), pose(), pose());
+        let z =
+            xi.between(&xj)
+                .compose(&Pose2::new(0.1 * noise.x, 0.1 * noise.y, 0.3 * noise.theta));
+        let (_, ja, jb) = edge_jacobians(&z, &xi, &xj);
+        let k = ja * adjoint(&xi.inverse()) + jb * adjoint(&xj.inverse());
+        assert!(k.norm() < 1e-12 * (1.0 + ja.norm()), "{k}");
+    }
+}
+
+#[test]
+fn the_multigrid_linear_solver_reaches_the_cholesky_minimum() {
+    // Large enough for a hierarchy of several levels (the coarsest is solved densely from 100
+    // blocks), so the CG steps are inexact.
+    let (g, init) = random_graph(3000, 1500, 7);
+    let s = |linear_solver| LmSettings {
+        linear_solver,
+        grad_tol: 1e-6,
+        rel_decrease_tol: 0.0,
+        scale_tolerances: false,
+        ..Default::default()
+    };
+    let chol = solve(&g, &init, &s(LinearSolver::Cholesky), &mut rtr::Silent).unwrap();
+    let amg = solve(&g, &init, &s(LinearSolver::Amg), &mut rtr::Silent).unwrap();
+    assert_eq!(chol.linear_solver, LinearSolver::Cholesky);
+    assert_eq!(amg.linear_solver, LinearSolver::Amg);
+    assert_eq!(chol.cg_iterations, None);
+    let cg = amg.cg_iterations.expect("CG steps are counted");
+    assert!(cg > amg.report.iterations, "{cg} CG steps");
+    for r in [&chol, &amg] {
+        assert_eq!(r.report.stop, rtr::StopReason::GradientTolerance);
+        assert!(r.report.history.windows(2).all(|w| w[1].cost <= w[0].cost));
+    }
+    let (fc, fa) = (chol.report.cost, amg.report.cost);
+    assert!((fc - fa).abs() <= 1e-10 * fc, "{fc} vs {fa}");
+    let pairs: Vec<(usize, usize)> = g.edges.iter().map(|e| (e.i, e.j)).collect();
+    assert!(posegraph::rpe_l(&pairs, &amg.poses, &chol.poses) < 1e-6);
+    // The anchor stays put under the renumbering.
+    let a = g.anchor();
+    assert_eq!(amg.poses[a], init[a]);
+    // The default takes the multigrid when a factorization is expensive (random long edges fill
+    // in), the factorization otherwise.
+    let auto = solve(&g, &init, &s(LinearSolver::Auto), &mut rtr::Silent).unwrap();
+    assert_eq!(auto.linear_solver, LinearSolver::Amg);
+    assert_eq!(auto.report.cost, fa);
+    let (small, start) = random_graph(200, 20, 8);
+    let auto = solve(&small, &start, &s(LinearSolver::Auto), &mut rtr::Silent).unwrap();
+    assert_eq!(auto.linear_solver, LinearSolver::Cholesky);
+}
+
+#[test]
 fn se2_objective_equals_pudq_rtr_objective() {
     // Not "proportional": identical, because e_pudq = 1/2 B e_se2 and Omega_p = 4 B Omega B^T.
     use rtr::Problem as _;

@@ -91,6 +91,21 @@ impl<const B: usize> Bsr<B> {
         self.val[slot] += m;
     }
 
+    /// Sets the block in `slot` to `m`.
+    #[inline]
+    pub fn set(&mut self, slot: usize, m: &Block<B>) {
+        self.val[slot] = *m;
+    }
+
+    /// Copies the values of `other`, a matrix of the same pattern.
+    pub fn copy_values_from(&mut self, other: &Bsr<B>) {
+        assert!(
+            self.ptr == other.ptr && self.col == other.col,
+            "copy_values_from: the patterns differ"
+        );
+        self.val.copy_from_slice(&other.val);
+    }
+
     fn from_triplets(rows: usize, cols: usize, mut t: Vec<(usize, usize, Block<B>)>) -> Self {
         t.sort_unstable_by_key(|&(i, j, _)| (i, j));
         let mut ptr = vec![0; rows + 1];
@@ -499,7 +514,7 @@ impl<const B: usize> Amg<B> {
     /// Returns the previous finest matrix (a buffer of the same pattern for the next call). After
     /// an error the hierarchy must not be used.
     pub fn rebuild(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
-        let fine = self.levels.first().map_or(&self.coarse_a, |l| &l.a);
+        let fine = self.matrix();
         if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
             return Err("the matrix pattern differs from the hierarchy's".into());
         }
@@ -522,6 +537,11 @@ impl<const B: usize> Amg<B> {
         self.coarse = dense_cholesky(&a)?;
         let previous = std::mem::replace(&mut self.coarse_a, a);
         Ok(given.unwrap_or(previous))
+    }
+
+    /// The finest matrix, the one the hierarchy preconditions.
+    pub fn matrix(&self) -> &Bsr<B> {
+        self.levels.first().map_or(&self.coarse_a, |l| &l.a)
     }
 
     /// Block rows and stored blocks of each level, finest first (the coarsest is solved densely).
@@ -588,9 +608,32 @@ impl<const B: usize> Amg<B> {
     }
 }
 
+/// Why [`pcg`] stopped short.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CgError {
+    /// The matrix or the preconditioner is not positive definite along the search direction of
+    /// this step (`x` holds the previous iterate).
+    Indefinite(usize),
+    /// `max_iter` steps did not reach the tolerance (`x` holds the last iterate).
+    NotConverged(usize),
+}
+
+impl std::fmt::Display for CgError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CgError::Indefinite(k) => {
+                write!(f, "CG: the matrix is not positive definite (step {k})")
+            }
+            CgError::NotConverged(k) => write!(f, "CG did not reach its tolerance in {k} steps"),
+        }
+    }
+}
+
+impl std::error::Error for CgError {}
+
 /// Preconditioned conjugate gradients on the SPD system `a x = b` from `x = 0`, until
-/// `||b - a x|| <= rel_tol ||b||`; returns the iterations, or an error when `a` or the
-/// preconditioner is not positive definite along an iterate or `max_iter` steps do not suffice.
+/// `||b - a x|| <= rel_tol ||b||`; returns the iterations. Every iterate decreases
+/// `1/2 x^T a x - b^T x`, so on [`CgError::NotConverged`] `x` is still a descent step.
 pub fn pcg<const B: usize>(
     a: &Bsr<B>,
     precondition: impl Fn(&[f64], &mut [f64]),
@@ -598,7 +641,7 @@ pub fn pcg<const B: usize>(
     x: &mut [f64],
     rel_tol: f64,
     max_iter: usize,
-) -> Result<usize, String> {
+) -> Result<usize, CgError> {
     let n = b.len();
     let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
     x.iter_mut().for_each(|v| *v = 0.0);
@@ -614,9 +657,7 @@ pub fn pcg<const B: usize>(
         a.mul_vec(&p, &mut q);
         let pq = dot(&p, &q);
         if !(pq > 0.0 && rz > 0.0 && pq.is_finite()) {
-            return Err(format!(
-                "CG: the matrix is not positive definite (step {k})"
-            ));
+            return Err(CgError::Indefinite(k));
         }
         let alpha = rz / pq;
         x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
@@ -630,9 +671,7 @@ pub fn pcg<const B: usize>(
         p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
         rz = rz_new;
     }
-    Err(format!(
-        "CG did not reach a relative residual of {rel_tol:e} in {max_iter} steps"
-    ))
+    Err(CgError::NotConverged(max_iter))
 }
 
 /// Vectors of one level of a V-cycle: right-hand side, iterate, residual.

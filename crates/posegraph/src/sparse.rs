@@ -114,6 +114,13 @@ pub enum Ordering {
 /// crossover lies between 10^4 and 3e4 poses.
 pub const ND_MIN_BLOCKS: usize = 20_000;
 
+/// Flops of one Cholesky factorization ([`BlockPattern::factor_flops`]) above which the solvers'
+/// `auto` choices (PUDQ-RTR's tCG preconditioner, LM-SE2's linear solver) take the multigrid
+/// ([`crate::amg`]) instead. Measured crossover: the published city10000_1 (9.4e7 flops) solves 2x
+/// faster with Cholesky; the constant-density city of 10^4 poses (8.9e8) 1.6x faster with the
+/// multigrid, as every larger map measured.
+pub const AUTO_MAX_FACTOR_FLOPS: f64 = 3e8;
+
 /// Builder of a [`BlockPattern`].
 pub struct BlockPatternBuilder<const B: usize> {
     nblocks: usize,

@@ -59,11 +59,9 @@ impl InformationModel {
     }
 }
 
-/// Flops of one Cholesky factorization ([`BlockPattern::factor_flops`]) above which
-/// [`Preconditioner::Auto`] takes the multigrid. Measured crossover: the published city10000_1
-/// (9.4e7 flops) solves 2x faster with Cholesky; the constant-density city of 10^4 poses (8.9e8)
-/// 1.6x faster with the multigrid, as every larger map measured.
-pub const AUTO_MAX_FACTOR_FLOPS: f64 = 3e8;
+/// Flops of one Cholesky factorization above which [`Preconditioner::Auto`] takes the multigrid
+/// (shared with LM-SE2's linear solver; the measured crossover is documented there).
+pub use posegraph::sparse::AUTO_MAX_FACTOR_FLOPS;
 
 /// Preconditioner of the tCG inner solver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
