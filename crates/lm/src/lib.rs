@@ -297,7 +297,7 @@ enum Normal {
         values: BlockValues<3>,
         factor: Option<SpdFactor>,
     },
-    Amg(Box<AmgNormal>),
+    Amg(AmgNormal),
 }
 
 struct AmgNormal {
@@ -540,14 +540,14 @@ fn normal_equations(
         .into_iter()
         .map(|k| k.map(|k| pslots[k]))
         .collect();
-    let normal = Normal::Amg(Box::new(AmgNormal {
+    let normal = Normal::Amg(AmgNormal {
         h,
         diag,
         edge,
         spare: None,
         hierarchy: None,
         cg_iterations: 0,
-    }));
+    });
     Ok((normal, row, LinearSolver::Amg))
 }
 
