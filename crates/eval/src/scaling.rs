@@ -23,6 +23,8 @@ use std::time::{Duration, Instant};
 
 /// The scaling study's name for `pgo solve --solver pudq-rtr --preconditioner amg`.
 const PUDQ_AMG: &str = "pudq-rtr-amg";
+/// The scaling study's name for `pgo solve --solver lm-se2 --lm-linear-solver amg`.
+const LM_AMG: &str = "lm-se2-amg";
 
 /// Arguments of `pgo scaling`.
 #[derive(Args)]
@@ -31,9 +33,10 @@ pub(crate) struct ScalingArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [1_000usize, 10_000, 100_000, 1_000_000])]
     sizes: Vec<usize>,
     /// Comma-separated solvers (`chordal`: the initialization alone; `pudq-rtr`: PUDQ-RTR with the
-    /// Cholesky preconditioner; `pudq-rtr-amg`: with the multigrid; the default `auto` takes the
-    /// faster of the two).
-    #[arg(long, value_delimiter = ',', default_values_t = ["chordal".to_string(), "pudq-rtr".to_string(), PUDQ_AMG.to_string(), "lm-se2".to_string(), "sesync".to_string(), "cpl-sync".to_string()])]
+    /// Cholesky preconditioner; `pudq-rtr-amg`: with the multigrid; `lm-se2`: LM-SE2 with sparse
+    /// Cholesky; `lm-se2-amg`: with multigrid-preconditioned CG; the default `auto` of each takes
+    /// the faster of its two).
+    #[arg(long, value_delimiter = ',', default_values_t = ["chordal".to_string(), "pudq-rtr".to_string(), PUDQ_AMG.to_string(), "lm-se2".to_string(), LM_AMG.to_string(), "sesync".to_string(), "cpl-sync".to_string()])]
     solvers: Vec<String>,
     /// Noise level of the generated trials.
     #[arg(long, default_value_t = 3.2e-4)]
@@ -231,7 +234,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
         return Err(format!("--sizes {n}: a pose graph needs at least 2 poses").into());
     }
     for s in &a.solvers {
-        if s != "chordal" && s != PUDQ_AMG {
+        if s != "chordal" && s != PUDQ_AMG && s != LM_AMG {
             crate::solve::parse_solver(s)?;
         }
     }
@@ -310,6 +313,16 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                             "--solver",
                             "pudq-rtr",
                             "--preconditioner",
+                            "cholesky",
+                        ]),
+                        LM_AMG => {
+                            cmd.args(["solve", "--solver", "lm-se2", "--lm-linear-solver", "amg"])
+                        }
+                        "lm-se2" => cmd.args([
+                            "solve",
+                            "--solver",
+                            "lm-se2",
+                            "--lm-linear-solver",
                             "cholesky",
                         ]),
                         _ => cmd.args(["solve", "--solver", solver]),

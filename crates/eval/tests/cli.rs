@@ -1191,19 +1191,19 @@ fn scaling_measures_each_solver_and_resumes() {
         "--sizes",
         "300,600",
         "--solvers",
-        "chordal,pudq-rtr,sesync",
+        "chordal,pudq-rtr,sesync,lm-se2-amg",
         "--data-dir",
         dd,
         "--out",
         out,
     ];
     let j = summary(&pgo(&args));
-    assert_eq!(j["rows_run"], 6);
+    assert_eq!(j["rows_run"], 8);
     let path = std::path::Path::new(out).join("scaling.csv");
     let table = Table::read(&path);
     let col = |r: &csv::StringRecord, k: &str| r[table.col(k)].to_string();
     let rows = &table.rows;
-    assert_eq!(rows.len(), 6);
+    assert_eq!(rows.len(), 8);
     for r in rows {
         assert_eq!(col(r, "status"), "ok", "{r:?}");
         assert!(col(r, "m").parse::<usize>().unwrap() > col(r, "n").parse::<usize>().unwrap());
@@ -1222,7 +1222,7 @@ fn scaling_measures_each_solver_and_resumes() {
     let again = summary(&pgo(&args));
     assert_eq!(
         (again["rows_run"].clone(), again["rows_skipped"].clone()),
-        (0.into(), 6.into())
+        (0.into(), 8.into())
     );
     // A run that times out is recorded, and the larger sizes of that solver are skipped.
     let out2 = tmp("scaling-timeout");
