@@ -86,7 +86,8 @@ pub struct LmSettings {
     pub weights: Weights,
     /// Stop when the gradient norm (in the right-perturbation coordinates) is below this. Default 1e-2.
     pub grad_tol: f64,
-    /// Stop when an accepted step decreases the cost by less than this fraction. Default 1e-10.
+    /// Stop when an accepted step decreases the cost by less than this fraction and the gradient
+    /// norm by less than half. Default 1e-10.
     pub rel_decrease_tol: f64,
     /// Initial damping `lambda` (dimensionless: the damping matrix is `lambda diag(H)`). Default 1e-8 (measured: from a chordal start the
     /// undamped step is almost always accepted, and larger values only add iterations).
@@ -241,8 +242,9 @@ pub enum LinearSolver {
     Cholesky,
     /// Inexact LM: CG preconditioned by one smoothed-aggregation V-cycle of the damped matrix
     /// ([`posegraph::amg`], the map's rigid motions as near-null space), stopped at the relative
-    /// residual `eta_k = min(0.1, sqrt(|g_k| / |g_0|))` (Eisenstat & Walker's forcing: loose far
-    /// from the minimum, tight near it). Rows are renumbered for memory locality.
+    /// residual `eta_k = min(AMG_MAX_FORCING, max(sqrt(|g_k| / |g_0|), grad_tol / (2 |g_k|)))`
+    /// (Eisenstat & Walker's forcing: loose far from the minimum, tight near it, but no tighter
+    /// than reaching the gradient tolerance needs). The poses are renumbered for memory locality.
     Amg,
 }
 
@@ -257,35 +259,69 @@ impl LinearSolver {
     }
 }
 
+/// The loosest relative residual of a [`LinearSolver::Amg`] step. Measured at 10^6 poses: 0.01
+/// takes 14 iterations and 107 CG steps (solve 89 s), 0.1 takes 20 and 102 (104 s, with
+/// rejected steps); at 10^5 the two are within noise (4.0-4.8 s).
+pub const AMG_MAX_FORCING: f64 = 0.01;
+
 /// The most CG steps of one [`LinearSolver::Amg`] step (the iterate is used when they run out: CG
 /// iterates from zero are descent steps).
 pub const AMG_MAX_CG: usize = 500;
 
-/// The LM problem: edges, weights, and where each free pose's unknowns sit.
-struct Problem<'a> {
-    graph: &'a PoseGraph,
-    omega: Vec<Matrix3<f64>>,
-    /// Per vertex: its block row in the normal equations (`None` for the anchor).
-    row: Vec<Option<usize>>,
+/// One measurement of the problem: endpoints in the problem's vertex order, the measurement and
+/// its se(2) weight.
+struct LmEdge {
+    i: usize,
+    j: usize,
+    z: Pose2,
+    omega: Matrix3<f64>,
 }
 
-impl Problem<'_> {
+/// The LM problem: its edges and where each free pose's unknowns sit. With the multigrid the
+/// vertices are renumbered in a bandwidth-reducing order and the edges sorted by endpoint, so the
+/// per-edge loops and the sweeps read memory in order (as PUDQ-RTR's `in_bandwidth_order`).
+struct Problem {
+    edges: Vec<LmEdge>,
+    /// Per vertex: its block row in the normal equations (`None` for the anchor).
+    row: Vec<Option<usize>>,
+    /// `at[v]`: the problem's index of graph vertex `v` (`None`: the graph's order).
+    at: Option<Vec<usize>>,
+}
+
+impl Problem {
     fn cost(&self, x: &[Pose2]) -> f64 {
-        self.graph
-            .edges
-            .iter()
-            .zip(&self.omega)
-            .map(|(e, o)| {
-                let r = e
-                    .measurement
-                    .inverse()
-                    .compose(&x[e.i].between(&x[e.j]))
-                    .log();
-                0.5 * r.dot(&(o * r))
-            })
-            .sum::<rtr::CompensatedSum>()
-            .value()
+        edges_cost(&self.edges, x)
     }
+
+    /// Graph-order poses in the problem's order.
+    fn to_problem_order(&self, x: &[Pose2]) -> Vec<Pose2> {
+        let mut y = x.to_vec();
+        if let Some(at) = &self.at {
+            for (v, &k) in at.iter().enumerate() {
+                y[k] = x[v];
+            }
+        }
+        y
+    }
+
+    /// The problem's poses in graph order.
+    fn to_graph_order(&self, y: Vec<Pose2>) -> Vec<Pose2> {
+        match &self.at {
+            None => y,
+            Some(at) => at.iter().map(|&k| y[k]).collect(),
+        }
+    }
+}
+
+fn edges_cost(edges: &[LmEdge], x: &[Pose2]) -> f64 {
+    edges
+        .iter()
+        .map(|e| {
+            let r = e.z.inverse().compose(&x[e.i].between(&x[e.j])).log();
+            0.5 * r.dot(&(e.omega * r))
+        })
+        .sum::<rtr::CompensatedSum>()
+        .value()
 }
 
 /// The off-diagonal blocks of `H` and the back end that solves the damped system.
@@ -479,12 +515,13 @@ impl Normal {
     }
 }
 
-/// Chooses the back end ([`LinearSolver::Auto`]'s rule) and numbers the rows: the free index for
-/// Cholesky (whose ordering is its own), a bandwidth-reducing order for the multigrid.
+/// Chooses the back end ([`LinearSolver::Auto`]'s rule) and sets up the problem: in the graph's
+/// order for Cholesky (whose ordering is its own), renumbered for the multigrid.
 fn normal_equations(
     graph: &PoseGraph,
+    edges: Vec<LmEdge>,
     solver: LinearSolver,
-) -> Result<(Normal, Vec<Option<usize>>, LinearSolver), GraphError> {
+) -> Result<(Normal, Problem, LinearSolver), GraphError> {
     let n = graph.num_vertices();
     let nf = n - 1;
     let free: Vec<Option<usize>> = (0..n).map(|v| graph.free_index(v)).collect();
@@ -495,8 +532,7 @@ fn normal_equations(
     };
     if wants_pattern {
         let mut builder = BlockPatternBuilder::<3>::new(nf.max(1));
-        let slots = graph
-            .edges
+        let slots = edges
             .iter()
             .map(|e| match (free[e.i], free[e.j]) {
                 (Some(a), Some(b)) => Some(builder.push_off_diagonal(a, b)),
@@ -514,21 +550,35 @@ fn normal_equations(
                 values,
                 factor: None,
             };
-            return Ok((normal, free, LinearSolver::Cholesky));
+            let problem = Problem {
+                edges,
+                row: free,
+                at: None,
+            };
+            return Ok((normal, problem, LinearSolver::Cholesky));
         }
     }
-    // Rows in reverse Cuthill-McKee order of the free poses.
-    let pairs: Vec<(usize, usize)> = graph
-        .edges
+    // Vertices in reverse Cuthill-McKee order, edges sorted by endpoint.
+    let pairs: Vec<(usize, usize)> = edges.iter().map(|e| (e.i, e.j)).collect();
+    let perm = posegraph::sparse::bandwidth_ordering(n, &pairs);
+    let at = posegraph::sparse::inverse_permutation(&perm);
+    let mut next = 0;
+    let row: Vec<Option<usize>> = perm
         .iter()
-        .filter_map(|e| Some((free[e.i]?, free[e.j]?)))
+        .map(|&v| {
+            free[v].map(|_| {
+                next += 1;
+                next - 1
+            })
+        })
         .collect();
-    let at =
-        posegraph::sparse::inverse_permutation(&posegraph::sparse::bandwidth_ordering(nf, &pairs));
-    let row: Vec<Option<usize>> = free.iter().map(|f| f.map(|f| at[f])).collect();
+    let mut edges = edges;
+    for e in edges.iter_mut() {
+        (e.i, e.j) = (at[e.i], at[e.j]);
+    }
+    edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
     let mut pairs = Vec::new();
-    let edge_pair: Vec<Option<usize>> = graph
-        .edges
+    let edge_pair: Vec<Option<usize>> = edges
         .iter()
         .map(|e| {
             pairs.push((row[e.i]?, row[e.j]?));
@@ -548,7 +598,12 @@ fn normal_equations(
         hierarchy: None,
         cg_iterations: 0,
     });
-    Ok((normal, row, LinearSolver::Amg))
+    let problem = Problem {
+        edges,
+        row,
+        at: Some(at),
+    };
+    Ok((normal, problem, LinearSolver::Amg))
 }
 
 /// Solves from `init`.
@@ -568,17 +623,33 @@ pub fn solve(
         )));
     }
     let mut prof = Profile::default();
-    let omega = graph
+    let edges = graph
         .edges
         .iter()
-        .map(|e| edge_weight(&e.information, &e.measurement, settings.weights))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|e| {
+            Ok(LmEdge {
+                i: e.i,
+                j: e.j,
+                z: e.measurement,
+                omega: edge_weight(&e.information, &e.measurement, settings.weights)?,
+            })
+        })
+        .collect::<Result<Vec<_>, GraphError>>()?;
     let nf = n - 1;
-    let (mut normal, row, linear_solver) = normal_equations(graph, settings.linear_solver)?;
-    let problem = Problem { graph, omega, row };
+    // The data's scale is judged in the graph's order, before any renumbering.
+    let grad_tol = if settings.scale_tolerances {
+        let reference = settings.scale_reference.poses(graph, init);
+        graph
+            .data_scale(edges_cost(&edges, &reference))
+            .grad_tol(settings.grad_tol)
+    } else {
+        settings.grad_tol
+    };
+    let (mut normal, problem, linear_solver) =
+        normal_equations(graph, edges, settings.linear_solver)?;
     prof.symbolic = start.elapsed().as_secs_f64();
 
-    let mut x = init.to_vec();
+    let mut x = problem.to_problem_order(init);
     let mut g = vec![0.0; 3 * nf];
     let mut diag = vec![Matrix3::zeros(); nf];
     let mut history = Vec::new();
@@ -593,9 +664,9 @@ pub fn solve(
         g.iter_mut().for_each(|v| *v = 0.0);
         diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
         let mut f = rtr::CompensatedSum::default();
-        for (k, e) in graph.edges.iter().enumerate() {
-            let o = &problem.omega[k];
-            let (r, ja, jb) = edge_jacobians(&e.measurement, &x[e.i], &x[e.j]);
+        for (k, e) in problem.edges.iter().enumerate() {
+            let o = &e.omega;
+            let (r, ja, jb) = edge_jacobians(&e.z, &x[e.i], &x[e.j]);
             let w = o * r;
             f.add(0.5 * r.dot(&w));
             let (fi, fj) = (problem.row[e.i], problem.row[e.j]);
@@ -621,14 +692,6 @@ pub fn solve(
         }
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
         (f.value(), gn)
-    };
-    let grad_tol = if settings.scale_tolerances {
-        let reference = settings.scale_reference.poses(graph, init);
-        graph
-            .data_scale(problem.cost(&reference))
-            .grad_tol(settings.grad_tol)
-    } else {
-        settings.grad_tol
     };
     let t = Instant::now();
     let (mut f, mut gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
@@ -679,7 +742,11 @@ pub fn solve(
             }
             blocks
         };
-        let eta = (gnorm / g0.max(f64::MIN_POSITIVE)).sqrt().min(0.1);
+        // Eisenstat & Walker's forcing, but no tighter than the gradient tolerance needs.
+        let eta = (gnorm / g0.max(f64::MIN_POSITIVE))
+            .sqrt()
+            .max(0.5 * grad_tol / gnorm)
+            .min(AMG_MAX_FORCING);
         let step = normal.solve(&diag, lambda, &g, &mut delta, null, eta, &mut prof);
         factorizations += 1;
         let predicted = match step {
@@ -717,7 +784,7 @@ pub fn solve(
         };
         let used_lambda = lambda;
         if accepted {
-            let f_old = f;
+            let (f_old, g_old) = (f, gnorm);
             x = x_new;
             let t = Instant::now();
             (f, gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
@@ -726,7 +793,12 @@ pub fn solve(
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
             }
-            if (f_old - f).abs() <= settings.rel_decrease_tol * f_old.abs() && gnorm > grad_tol {
+            // Stalled: the cost no longer resolves the decrease and the gradient is not falling
+            // either (inexact CG steps shrink it by about `eta` each, below what the cost shows).
+            if (f_old - f).abs() <= settings.rel_decrease_tol * f_old.abs()
+                && gnorm > grad_tol
+                && gnorm > 0.5 * g_old
+            {
                 stop = Some(rtr::StopReason::RelativeDecrease);
             }
         } else {
@@ -755,7 +827,7 @@ pub fn solve(
     }
     prof.total = start.elapsed().as_secs_f64();
     Ok(LmResult {
-        poses: x,
+        poses: problem.to_graph_order(x),
         report: rtr::Report {
             x: (),
             stop: stop.unwrap_or(rtr::StopReason::MaxIterations),
