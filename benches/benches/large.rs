@@ -3,7 +3,7 @@
 //! (the symbolic analysis, whose METIS ordering the process caches after the first sample, and one
 //! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate; the same for
 //! the multigrid preconditioner (one recomputation of the hierarchy, one V-cycle, one solve), on the
-//! problem renumbered as `pudq_pgo::solve` does for it.
+//! problem renumbered as `pudq_pgo::solve` does for it; and one LM-SE2 solve with each linear solver.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pudq_pgo::{InformationModel, PgoSettings, Preconditioner, PudqPgo};
@@ -87,6 +87,17 @@ fn large(c: &mut Criterion) {
     group.bench_function("amg: pudq-rtr solve from chordal", |b| {
         b.iter(|| pudq_pgo::solve(&g, black_box(&init), &s_amg, &mut rtr::Silent).unwrap())
     });
+    for linear_solver in [lm::LinearSolver::Cholesky, lm::LinearSolver::Amg] {
+        let s = lm::LmSettings {
+            scale_reference: posegraph::ScaleReference::Start,
+            linear_solver,
+            ..Default::default()
+        };
+        group.bench_function(
+            format!("lm-se2 solve from chordal ({})", linear_solver.name()),
+            |b| b.iter(|| lm::solve(&g, black_box(&init), &s, &mut rtr::Silent).unwrap()),
+        );
+    }
     group.finish();
 }
 
