@@ -377,6 +377,9 @@ impl Default for AmgSettings {
 
 struct Level<const B: usize> {
     a: Bsr<B>,
+    /// The strict triangles of `a`, which the forward and backward sweeps read alone.
+    lower: Bsr<B>,
+    upper: Bsr<B>,
     dinv: Vec<Block<B>>,
     p: Bsr<B>,
     r: Bsr<B>,
@@ -394,6 +397,12 @@ struct Level<const B: usize> {
 }
 
 impl<const B: usize> Level<B> {
+    /// Makes `a` this level's matrix (and its triangles); returns the previous one.
+    fn set_matrix(&mut self, a: Bsr<B>) -> Bsr<B> {
+        split_triangles(&a, &mut self.lower, &mut self.upper);
+        std::mem::replace(&mut self.a, a)
+    }
+
     /// The values of this level for the matrix `a` with near-null space `null`, on the kept
     /// structure: the inverse diagonal, the tentative and smoothed prolongators, the restriction,
     /// and the coarse matrix `P^T A P` into `coarse` (which holds its pattern). Returns the coarse
@@ -475,6 +484,8 @@ impl<const B: usize> Amg<B> {
             let rho = spectral_radius(&a, &dinv);
             let mut level = Level {
                 a: Bsr::default(),
+                lower: Bsr::default(),
+                upper: Bsr::default(),
                 dinv,
                 p,
                 r,
@@ -486,7 +497,7 @@ impl<const B: usize> Amg<B> {
                 coarse_mirror,
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
-            level.a = a;
+            level.set_matrix(a);
             levels.push(level);
             a = coarse;
         }
@@ -528,7 +539,7 @@ impl<const B: usize> Amg<B> {
             };
             let lev = &mut self.levels[l];
             null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut slot)?;
-            let previous = std::mem::replace(&mut lev.a, a);
+            let previous = lev.set_matrix(a);
             if l == 0 {
                 given = Some(previous);
             }
@@ -578,11 +589,15 @@ impl<const B: usize> Amg<B> {
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let w = &mut here[l];
-            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros);
-            // the last also returns the residual.
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
+            // the next ones only the upper; the last also returns the residual.
             let mut sweep = Sweep::FromZero;
-            for _ in 1..self.settings.sweeps {
-                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, sweep);
+            for k in 1..self.settings.sweeps {
+                if k == 1 {
+                    lower_sweep_from_zero(&lev.lower, &lev.dinv, &w.b, &mut w.x);
+                } else {
+                    triangle_sweep(&lev.upper, &lev.dinv, &w.b, &mut w.x, &mut w.r, false);
+                }
                 sweep = Sweep::Forward;
             }
             forward_sweep_with_residual(&lev.a, &lev.dinv, &w.b, &mut w.x, &mut w.r, sweep);
@@ -600,8 +615,9 @@ impl<const B: usize> Amg<B> {
             for (xi, ri) in w.x.iter_mut().zip(&w.r) {
                 *xi += ri;
             }
+            // `w.r` is free again: the backward sweeps' accumulator.
             for _ in 0..self.settings.sweeps {
-                gauss_seidel(&lev.a, &lev.dinv, &w.b, &mut w.x, Sweep::Backward);
+                triangle_sweep(&lev.lower, &lev.dinv, &w.b, &mut w.x, &mut w.r, true);
             }
         }
         x.copy_from_slice(&work[0].x);
@@ -770,7 +786,9 @@ fn relax_row<const B: usize>(
     (y, s)
 }
 
-/// One block Gauss-Seidel sweep on `A x = b`.
+/// One block Gauss-Seidel sweep on `A x = b`, reading whole rows (the reference the V-cycle's
+/// triangle sweeps are tested against).
+#[cfg(test)]
 fn gauss_seidel<const B: usize>(
     a: &Bsr<B>,
     dinv: &[Block<B>],
@@ -785,6 +803,88 @@ fn gauss_seidel<const B: usize>(
     match sweep {
         Sweep::Backward => (0..a.rows).rev().for_each(&mut visit),
         Sweep::Forward | Sweep::FromZero => (0..a.rows).for_each(&mut visit),
+    }
+}
+
+/// The strict lower and upper triangles of `a` (rows sorted by column) into `lower` and `upper`,
+/// reusing their allocations.
+fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, upper: &mut Bsr<B>) {
+    for t in [&mut *lower, &mut *upper] {
+        t.rows = a.rows;
+        t.cols = a.cols;
+        t.ptr.clear();
+        t.ptr.push(0);
+        t.col.clear();
+        t.val.clear();
+    }
+    for i in 0..a.rows {
+        for (j, m) in a.row(i) {
+            let t = match j.cmp(&i) {
+                std::cmp::Ordering::Less => &mut *lower,
+                std::cmp::Ordering::Equal => continue,
+                std::cmp::Ordering::Greater => &mut *upper,
+            };
+            t.col.push(j);
+            t.val.push(*m);
+        }
+        lower.ptr.push(lower.col.len());
+        upper.ptr.push(upper.col.len());
+    }
+}
+
+/// A forward block Gauss-Seidel sweep from `x = 0`: row `i` reads only its blocks left of the
+/// diagonal, from the strict lower triangle `l`.
+fn lower_sweep_from_zero<const B: usize>(l: &Bsr<B>, dinv: &[Block<B>], b: &[f64], x: &mut [f64]) {
+    for i in 0..l.rows {
+        let mut s = [0.0; B];
+        s.copy_from_slice(&b[B * i..B * i + B]);
+        for (j, m) in l.row(i) {
+            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+        }
+        let mut y = [0.0; B];
+        mul_add(&mut y, &dinv[i], &s, 1.0);
+        x[B * i..B * i + B].copy_from_slice(&y);
+    }
+}
+
+/// One block Gauss-Seidel sweep of the symmetric `A` that reads a single strict triangle `t`: the
+/// upper one forward, the lower one backward (`backward`). Row `i` pulls the not yet relaxed `x_j`
+/// through its own blocks of `t`, and takes the relaxed ones from `acc`, into which every relaxed
+/// row pushes `t_ij^T x_i` (the mirror block `A_ji`): half the matrix traffic of a sweep over
+/// whole rows, the same iterate up to rounding. `acc` is workspace.
+fn triangle_sweep<const B: usize>(
+    t: &Bsr<B>,
+    dinv: &[Block<B>],
+    b: &[f64],
+    x: &mut [f64],
+    acc: &mut [f64],
+    backward: bool,
+) {
+    acc.iter_mut().for_each(|v| *v = 0.0);
+    let mut visit = |i: usize| {
+        let mut s = [0.0; B];
+        for c in 0..B {
+            s[c] = b[B * i + c] - acc[B * i + c];
+        }
+        for (j, m) in t.row(i) {
+            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+        }
+        let mut y = [0.0; B];
+        mul_add(&mut y, &dinv[i], &s, 1.0);
+        x[B * i..B * i + B].copy_from_slice(&y);
+        for (j, m) in t.row(i) {
+            let aj = &mut acc[B * j..B * j + B];
+            let mt = m.as_slice();
+            for (c, ac) in aj.iter_mut().enumerate() {
+                // (t_ij^T y)_c = column c of t_ij dotted with y.
+                *ac += (0..B).map(|k| mt[c * B + k] * y[k]).sum::<f64>();
+            }
+        }
+    };
+    if backward {
+        (0..t.rows).rev().for_each(&mut visit);
+    } else {
+        (0..t.rows).for_each(&mut visit);
     }
 }
 
@@ -1174,9 +1274,15 @@ mod tests {
         gauss_seidel(&a, &dinv, &b, &mut lower, Sweep::FromZero);
         assert_eq!(full, lower);
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
-        // A V-cycle reuses its vectors: with one or two sweeps per side, the same right-hand side
-        // gives the same result after another one.
-        for sweeps in [1, 2] {
+        // The same from the strict lower triangle alone.
+        let (mut l, mut u) = (Bsr::default(), Bsr::default());
+        split_triangles(&a, &mut l, &mut u);
+        let mut split = vec![7.0; b.len()];
+        lower_sweep_from_zero(&l, &dinv, &b, &mut split);
+        assert_eq!(full, split);
+        // A V-cycle reuses its vectors: with one to three sweeps per side, the same right-hand
+        // side gives the same result after another one.
+        for sweeps in [1, 2, 3] {
             let settings = AmgSettings {
                 sweeps,
                 ..AmgSettings::default()
@@ -1189,6 +1295,33 @@ mod tests {
             amg.vcycle(&other, &mut between);
             amg.vcycle(&b, &mut again);
             assert_eq!(first, again, "{sweeps} sweeps");
+        }
+    }
+
+    #[test]
+    fn sweeps_reading_one_triangle_are_the_full_row_sweeps() {
+        let (a, dinv) = grid_and_inverse_diagonal(9, 8);
+        let n = 3 * a.rows();
+        let b: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).sin()).collect();
+        let x0: Vec<f64> = (0..n).map(|k| (0.7 * k as f64).cos()).collect();
+        let (mut l, mut u) = (Bsr::default(), Bsr::default());
+        split_triangles(&a, &mut l, &mut u);
+        assert_eq!(l.nnz_blocks() + u.nnz_blocks() + a.rows(), a.nnz_blocks());
+        assert!(l.row(0).next().is_none() && u.row(a.rows() - 1).next().is_none());
+        // A stale accumulator must not matter.
+        let mut acc = vec![5.0; n];
+        for (t, sweep, backward) in [(&u, Sweep::Forward, false), (&l, Sweep::Backward, true)] {
+            let (mut full, mut one) = (x0.clone(), x0.clone());
+            gauss_seidel(&a, &dinv, &b, &mut full, sweep);
+            triangle_sweep(t, &dinv, &b, &mut one, &mut acc, backward);
+            let scale = full.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            let err = full
+                .iter()
+                .zip(&one)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f64::max);
+            assert!(err <= 1e-13 * scale, "backward {backward}: {err:e}");
+            assert!(full.iter().zip(&x0).any(|(p, q)| (p - q).abs() > 1e-3));
         }
     }
 
