@@ -20,7 +20,7 @@
 //! equations over the non-anchor poses, `(H + lambda D) d = -g` with `D = diag(H)` (Marquardt scaling,
 //! as Ceres), solved by faer's sparse Cholesky whose symbolic analysis (AMD ordering) is done once and
 //! reused every iteration, or on large maps ([`LinearSolver::Auto`]) by CG preconditioned with a
-//! smoothed-aggregation multigrid V-cycle, stopped early (inexact LM: 10^6 poses 207 -> 87 s, see
+//! smoothed-aggregation multigrid V-cycle, stopped early (inexact LM: 10^6 poses 207 -> 80 s, see
 //! README). The damping follows Nielsen (1999): on an accepted step
 //! `lambda *= max(1/3, 1 - (2 rho - 1)^3)`, `nu = 2`; on a rejected one `lambda *= nu`, `nu *= 2`.
 //! Gauss-Newton is `lambda = 0` with every step taken.
