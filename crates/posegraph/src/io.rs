@@ -58,6 +58,9 @@ pub fn read_g2o(path: impl AsRef<Path>, opts: &ReadOptions) -> Result<PoseGraph,
     )
 }
 
+/// Fields of the longest line a VERTEX or EDGE tag takes, plus one to tell a longer line.
+const MAX_FIELDS: usize = 12;
+
 /// Parses g2o / TORO text from a reader; `name` is used in error messages.
 pub fn parse_g2o(
     mut reader: impl BufRead,
@@ -100,14 +103,30 @@ pub fn parse_g2o(
         let content = line.split('#').next().unwrap_or("");
         let mut tokens = content.split_ascii_whitespace();
         let Some(tag) = tokens.next() else { continue };
-        let fields: Vec<&str> = tokens.collect();
+        // The fields without an allocation per line: a VERTEX or EDGE line has at most 11, and a
+        // longer one is reported with its true count; only FIX takes any number.
+        let mut short = [""; MAX_FIELDS];
+        let mut count = 0;
+        for t in tokens {
+            if count < MAX_FIELDS {
+                short[count] = t;
+            }
+            count += 1;
+        }
+        let long: Vec<&str>;
+        let fields: &[&str] = if count <= MAX_FIELDS {
+            &short[..count]
+        } else {
+            long = content.split_ascii_whitespace().skip(1).collect();
+            &long
+        };
         match tag {
             "VERTEX_SE2" | "VERTEX2" => {
-                let (id, v) = parse_vertex(tag, &fields).map_err(|k| line_err(lineno, k))?;
+                let (id, v) = parse_vertex(tag, fields).map_err(|k| line_err(lineno, k))?;
                 vertices.push((id, v, lineno));
             }
             "EDGE_SE2" | "EDGE2" => {
-                let (i, j, z, info) = parse_edge(tag, &fields).map_err(|k| line_err(lineno, k))?;
+                let (i, j, z, info) = parse_edge(tag, fields).map_err(|k| line_err(lineno, k))?;
                 if i == j {
                     return Err(line_err(lineno, LineError::SelfLoop(i)));
                 }
@@ -170,11 +189,25 @@ pub fn parse_g2o(
             .collect()
     };
     graph.edges.reserve(edges.len());
+    // Ids numbered without gaps (every published and generated file) are found by subtraction.
+    let (first, nv) = (
+        graph.vertices.first().map_or(0, |v| v.id),
+        graph.vertices.len(),
+    );
+    let contiguous = graph
+        .vertices
+        .last()
+        .is_some_and(|v| v.id.checked_sub(first) == Some(nv as i64 - 1));
     for (i, j, measurement, information, line) in edges {
         let lookup = |id: i64| {
-            graph
-                .index_of(id)
-                .ok_or_else(|| line_err(line, LineError::MissingVertex(id)))
+            let found = if contiguous {
+                id.checked_sub(first)
+                    .and_then(|k| usize::try_from(k).ok())
+                    .filter(|&k| k < nv)
+            } else {
+                graph.index_of(id)
+            };
+            found.ok_or_else(|| line_err(line, LineError::MissingVertex(id)))
         };
         let (i, j) = (lookup(i)?, lookup(j)?);
         graph.edges.push(Edge {

@@ -62,6 +62,22 @@ fn comments_blank_lines_and_unsorted_noncontiguous_ids() {
 }
 
 #[test]
+fn a_fix_line_takes_any_number_of_ids() {
+    let mut text: String = (0..20)
+        .map(|k| format!("VERTEX_SE2 {k} {k} 0 0\n"))
+        .collect();
+    text += &(0..19)
+        .map(|k| format!("EDGE_SE2 {k} {} 1 0 0 1 0 0 1 0 1\n", k + 1))
+        .collect::<String>();
+    let ids: Vec<String> = (3..17).rev().map(|k| k.to_string()).collect();
+    text += &format!("FIX {}\n", ids.join(" "));
+    let g = parse(&text).unwrap();
+    assert_eq!(g.fixed.len(), 14);
+    assert_eq!(g.anchor(), 16);
+    assert_eq!((g.edges[18].i, g.edges[18].j), (18, 19));
+}
+
+#[test]
 fn toro_lines_use_their_own_information_order() {
     // TORO EDGE2: xx xy yy tt xt yt.
     let text = "VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 10 1 20 30 2 3\n";
@@ -161,6 +177,24 @@ fn malformed_lines_are_reported_with_line_and_reason() {
         (format!("{base}FIX\n"), 3, |k| {
             matches!(k, LineError::FieldCount { .. })
         }),
+        // Longer than any tag's line: the true count.
+        (
+            format!("{base}EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1 5 6 7 8 9 10 11 12 13\n"),
+            3,
+            |k| matches!(k, LineError::FieldCount { found: 20, .. }),
+        ),
+        // Ids 0..=1 without gaps are found by subtraction: below and above the range.
+        (format!("{base}EDGE_SE2 -1 1 1 0 0 1 0 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::MissingVertex(-1))
+        }),
+        (format!("{base}EDGE_SE2 0 2 1 0 0 1 0 0 1 0 1\n"), 3, |k| {
+            matches!(k, LineError::MissingVertex(2))
+        }),
+        (
+            format!("{base}EDGE_SE2 0 {} 1 0 0 1 0 0 1 0 1\n", i64::MIN),
+            3,
+            |k| matches!(k, LineError::MissingVertex(i64::MIN)),
+        ),
     ];
     for (text, line, check) in cases {
         let (l, kind) = line_error(&text);
