@@ -53,6 +53,12 @@ pub(crate) struct SolveArgs {
     /// the paper's unpreconditioned method).
     #[arg(long, value_enum, default_value_t = Preconditioner::Auto)]
     preconditioner: Preconditioner,
+    /// pudq-rtr only: the initial trust-region radius Delta_0 (the paper's 100; scaled to the data
+    /// like the other absolute settings). The radius is measured in the preconditioner's norm, about
+    /// the square root of the cost decrease a step may make, so a map of 10^6 poses spends its first
+    /// iterations doubling it.
+    #[arg(long, default_value_t = 100.0)]
+    initial_radius: f64,
     /// Gradient-norm tolerance eps_g.
     #[arg(long, default_value_t = 1e-2)]
     grad_tol: f64,
@@ -519,6 +525,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
             grad_tol: a.grad_tol,
             max_iterations: a.max_iterations,
             time_limit: a.time_limit,
+            delta0: a.initial_radius,
             ..Default::default()
         },
         information,

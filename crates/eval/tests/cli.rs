@@ -1368,4 +1368,29 @@ fn verbose_solves_print_each_iteration() {
             "{solver}: trailing spaces"
         );
     }
+    // `--initial-radius` is Delta_0 (the paper's 100 by default; M3500's data scale leaves it).
+    for (flag, shown) in [(None, "radius 1.000e2"), (Some("1600"), "radius 1.600e3")] {
+        let input = data("M3500_1");
+        let mut args = vec!["solve", "--input", &input, "--verbose"];
+        args.extend(flag.iter().flat_map(|r| ["--initial-radius", r]));
+        let out = pgo(&args);
+        let text = String::from_utf8_lossy(&out.stdout);
+        let first = text.lines().next().unwrap_or_default();
+        assert!(
+            first.starts_with("iter    0") && first.ends_with(shown),
+            "{first}"
+        );
+    }
+    let out = pgo(&[
+        "solve",
+        "--input",
+        &data("M3500_1"),
+        "--initial-radius",
+        "0",
+    ]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("delta0 = 0"),
+        "{}",
+        stderr(&out)
+    );
 }
