@@ -284,8 +284,8 @@ struct Problem {
     edges: Vec<LmEdge>,
     /// Per vertex: its block row in the normal equations (`None` for the anchor).
     row: Vec<Option<usize>>,
-    /// `at[v]`: the problem's index of graph vertex `v` (`None`: the graph's order).
-    at: Option<Vec<usize>>,
+    /// The renumbering of the graph's vertices (`None`: the graph's order).
+    order: Option<posegraph::sparse::Renumbering>,
 }
 
 impl Problem {
@@ -295,20 +295,16 @@ impl Problem {
 
     /// Graph-order poses in the problem's order.
     fn to_problem_order(&self, x: &[Pose2]) -> Vec<Pose2> {
-        let mut y = x.to_vec();
-        if let Some(at) = &self.at {
-            for (v, &k) in at.iter().enumerate() {
-                y[k] = x[v];
-            }
-        }
-        y
+        self.order
+            .as_ref()
+            .map_or_else(|| x.to_vec(), |o| o.to_new(x))
     }
 
     /// The problem's poses in graph order.
     fn to_graph_order(&self, y: Vec<Pose2>) -> Vec<Pose2> {
-        match &self.at {
+        match &self.order {
             None => y,
-            Some(at) => at.iter().map(|&k| y[k]).collect(),
+            Some(o) => o.to_old(&y),
         }
     }
 }
@@ -553,43 +549,21 @@ fn normal_equations(
             let problem = Problem {
                 edges,
                 row: free,
-                at: None,
+                order: None,
             };
             return Ok((normal, problem, LinearSolver::Cholesky));
         }
     }
     // Vertices in reverse Cuthill-McKee order, edges sorted by endpoint.
     let pairs: Vec<(usize, usize)> = edges.iter().map(|e| (e.i, e.j)).collect();
-    let perm = posegraph::sparse::bandwidth_ordering(n, &pairs);
-    let at = posegraph::sparse::inverse_permutation(&perm);
-    let mut next = 0;
-    let row: Vec<Option<usize>> = perm
-        .iter()
-        .map(|&v| {
-            free[v].map(|_| {
-                next += 1;
-                next - 1
-            })
-        })
-        .collect();
+    let order = posegraph::sparse::Renumbering::bandwidth(&free, &pairs);
     let mut edges = edges;
     for e in edges.iter_mut() {
-        (e.i, e.j) = (at[e.i], at[e.j]);
+        (e.i, e.j) = (order.at[e.i], order.at[e.j]);
     }
     edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
-    let mut pairs = Vec::new();
-    let edge_pair: Vec<Option<usize>> = edges
-        .iter()
-        .map(|e| {
-            pairs.push((row[e.i]?, row[e.j]?));
-            Some(pairs.len() - 1)
-        })
-        .collect();
-    let (h, diag, pslots) = Bsr::symmetric_pattern(nf, &pairs);
-    let edge = edge_pair
-        .into_iter()
-        .map(|k| k.map(|k| pslots[k]))
-        .collect();
+    let row = order.free.clone();
+    let (h, diag, edge) = Bsr::edge_pattern(nf, edges.iter().map(|e| Some((row[e.i]?, row[e.j]?))));
     let normal = Normal::Amg(AmgNormal {
         h,
         diag,
@@ -601,7 +575,7 @@ fn normal_equations(
     let problem = Problem {
         edges,
         row,
-        at: Some(at),
+        order: Some(order),
     };
     Ok((normal, problem, LinearSolver::Amg))
 }

@@ -15,6 +15,9 @@ use nalgebra::{DMatrix, SMatrix, SVector};
 type Block<const B: usize> = SMatrix<f64, B, B>;
 type BlockVector<const B: usize> = SVector<f64, B>;
 
+/// Per edge of a pose graph, the slots of its `(i, j)` and `(j, i)` blocks ([`Bsr::edge_pattern`]).
+pub type EdgeSlots = Vec<Option<(usize, usize)>>;
+
 /// A block-sparse matrix (block CSR) of `B x B` blocks.
 #[derive(Clone, Debug, Default)]
 pub struct Bsr<const B: usize> {
@@ -78,6 +81,26 @@ impl<const B: usize> Bsr<B> {
             .map(|&(i, j)| (find(i, j), find(j, i)))
             .collect();
         (m, dslots, pslots)
+    }
+
+    /// [`Bsr::symmetric_pattern`] for a pose graph's edges: `ends[k]` holds edge `k`'s two block
+    /// rows, or `None` for an edge without a block (one end is the anchor). Returns the pattern, the
+    /// diagonal slots, and per edge the slots of its `(i, j)` and `(j, i)` blocks.
+    pub fn edge_pattern(
+        n: usize,
+        ends: impl IntoIterator<Item = Option<(usize, usize)>>,
+    ) -> (Self, Vec<usize>, EdgeSlots) {
+        let mut pairs = Vec::new();
+        let edge: Vec<Option<usize>> = ends
+            .into_iter()
+            .map(|e| {
+                pairs.push(e?);
+                Some(pairs.len() - 1)
+            })
+            .collect();
+        let (a, diag, slots) = Self::symmetric_pattern(n, &pairs);
+        let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
+        (a, diag, edge)
     }
 
     /// Sets every stored block to zero.

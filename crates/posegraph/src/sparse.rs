@@ -273,6 +273,51 @@ pub fn inverse_permutation(perm: &[usize]) -> Vec<usize> {
     at
 }
 
+/// A pose graph's vertices renumbered in [`bandwidth_ordering`]: `at[v]` is the new index of vertex
+/// `v`, and `free[k]` the block row of the vertex at new index `k` (`None` for the anchor), the
+/// free vertices numbered in the new order.
+pub struct Renumbering {
+    /// New index per vertex.
+    pub at: Vec<usize>,
+    /// Block row per new index.
+    pub free: Vec<Option<usize>>,
+}
+
+impl Renumbering {
+    /// The renumbering of the graph with `free[v]` (`None` for the anchor) and edges `pairs`.
+    pub fn bandwidth(free: &[Option<usize>], pairs: &[(usize, usize)]) -> Self {
+        let perm = bandwidth_ordering(free.len(), pairs);
+        let mut next = 0;
+        let new_free = perm
+            .iter()
+            .map(|&v| {
+                free[v].map(|_| {
+                    next += 1;
+                    next - 1
+                })
+            })
+            .collect();
+        Renumbering {
+            at: inverse_permutation(&perm),
+            free: new_free,
+        }
+    }
+
+    /// Per-vertex values in the new order.
+    pub fn to_new<T: Copy>(&self, x: &[T]) -> Vec<T> {
+        let mut y = x.to_vec();
+        for (v, &k) in self.at.iter().enumerate() {
+            y[k] = x[v];
+        }
+        y
+    }
+
+    /// Per-vertex values in the new order, back in the original one.
+    pub fn to_old<T: Copy>(&self, y: &[T]) -> Vec<T> {
+        self.at.iter().map(|&k| y[k]).collect()
+    }
+}
+
 /// The block graph (CSR, no self loops, no repeated neighbours) of a pattern's block pairs.
 fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usize>) {
     let mut deg = vec![0usize; nblocks + 1];

@@ -162,7 +162,7 @@ struct EdgeData {
 pub struct PudqPgo {
     /// Position of each graph vertex in the problem's points, when [`PudqPgo::in_bandwidth_order`]
     /// renumbered them.
-    order: Option<Vec<usize>>,
+    order: Option<posegraph::sparse::Renumbering>,
     edges: Vec<EdgeData>,
     /// Optimization-variable index of each vertex (`None` for the anchor).
     free: Vec<Option<usize>>,
@@ -336,48 +336,29 @@ impl PudqPgo {
         if self.pattern.is_some() || self.order.is_some() {
             return self;
         }
-        let n = self.free.len();
         let pairs: Vec<(usize, usize)> = self.edges.iter().map(|e| (e.i, e.j)).collect();
-        let perm = posegraph::sparse::bandwidth_ordering(n, &pairs);
-        let at = posegraph::sparse::inverse_permutation(&perm);
-        let mut next = 0;
-        self.free = perm
-            .iter()
-            .map(|&v| {
-                self.free[v].map(|_| {
-                    next += 1;
-                    next - 1
-                })
-            })
-            .collect();
+        let order = posegraph::sparse::Renumbering::bandwidth(&self.free, &pairs);
+        self.free = order.free.clone();
         for e in self.edges.iter_mut() {
-            (e.i, e.j) = (at[e.i], at[e.j]);
+            (e.i, e.j) = (order.at[e.i], order.at[e.j]);
         }
         self.edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
-        self.order = Some(at);
+        self.order = Some(order);
         self
     }
 
     /// A point in graph vertex order as this problem's point.
     pub fn to_problem_order(&self, x: &[Pudq]) -> Vec<Pudq> {
-        match &self.order {
-            None => x.to_vec(),
-            Some(at) => {
-                let mut y = x.to_vec();
-                for (v, &k) in at.iter().enumerate() {
-                    y[k] = x[v];
-                }
-                y
-            }
-        }
+        self.order
+            .as_ref()
+            .map_or_else(|| x.to_vec(), |o| o.to_new(x))
     }
 
     /// A point of this problem in graph vertex order.
     pub fn to_graph_order(&self, y: &[Pudq]) -> Vec<Pudq> {
-        match &self.order {
-            None => y.to_vec(),
-            Some(at) => at.iter().map(|&k| y[k]).collect(),
-        }
+        self.order
+            .as_ref()
+            .map_or_else(|| y.to_vec(), |o| o.to_old(y))
     }
 
     fn tangent_index(&self, v: usize) -> Option<usize> {
@@ -562,18 +543,12 @@ impl PudqPgo {
     /// the radius collapses).
     fn build_amg(&mut self) {
         let mut m = self.amg_matrix.take().unwrap_or_else(|| {
-            let mut pairs = Vec::new();
-            let edge = self
-                .edges
-                .iter()
-                .map(|e| {
-                    let (a, b) = (self.free[e.i]?, self.free[e.j]?);
-                    pairs.push((a, b));
-                    Some(pairs.len() - 1)
-                })
-                .collect::<Vec<_>>();
-            let (a, diag, slots) = Bsr::symmetric_pattern(self.num_free, &pairs);
-            let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
+            let (a, diag, edge) = Bsr::edge_pattern(
+                self.num_free,
+                self.edges
+                    .iter()
+                    .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
+            );
             AmgMatrix { a, diag, edge }
         });
         m.a.clear();

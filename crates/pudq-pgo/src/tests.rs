@@ -342,7 +342,7 @@ fn the_bandwidth_order_is_the_same_problem_renumbered() {
     let mut p1 = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg)
         .unwrap()
         .in_bandwidth_order();
-    let at = p1.order.clone().expect("renumbered");
+    let at = p1.order.as_ref().expect("renumbered").at.clone();
     assert!(at.iter().enumerate().any(|(v, &k)| v != k));
     let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let y = p1.to_problem_order(&x);
