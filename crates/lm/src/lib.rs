@@ -264,6 +264,14 @@ impl LinearSolver {
 /// rejected steps); at 10^5 the two are within noise (4.0-4.8 s).
 pub const AMG_MAX_FORCING: f64 = 0.01;
 
+/// The tightest relative residual of a [`LinearSolver::Amg`] step. After a step whose cost
+/// decrease is under a quarter of the model's (or rejected) the forcing is tightened tenfold, down
+/// to this, and relaxed tenfold after one over three quarters: far from the minimum loose steps
+/// make the damping grow. Measured on the 10^5 city from an odometry start, cost after 60
+/// iterations: 3.6e7 with the forcing fixed, 1.9e7 with this rule, 9.5e6 with every step solved to
+/// 1e-6, 9.0e6 with Cholesky. From a chordal start no step is that poor, so nothing changes there.
+pub const AMG_MIN_FORCING: f64 = 1e-6;
+
 /// The most CG steps of one [`LinearSolver::Amg`] step (the iterate is used when they run out: CG
 /// iterates from zero are descent steps).
 pub const AMG_MAX_CG: usize = 500;
@@ -690,6 +698,8 @@ pub fn solve(
     }
     history.push(info0);
     let mut delta = vec![0.0; 3 * nf];
+    // Factor on the multigrid's forcing (see `AMG_MIN_FORCING`).
+    let mut tighten = 1.0;
     while stop.is_none() {
         if !f.is_finite() {
             stop = Some(rtr::StopReason::NonFinite);
@@ -716,11 +726,14 @@ pub fn solve(
             }
             blocks
         };
-        // Eisenstat & Walker's forcing, but no tighter than the gradient tolerance needs.
-        let eta = (gnorm / g0.max(f64::MIN_POSITIVE))
+        // Eisenstat & Walker's forcing, but no tighter than the gradient tolerance needs, tightened
+        // while the model predicts the cost poorly.
+        let eta = ((gnorm / g0.max(f64::MIN_POSITIVE))
             .sqrt()
             .max(0.5 * grad_tol / gnorm)
-            .min(AMG_MAX_FORCING);
+            .min(AMG_MAX_FORCING)
+            * tighten)
+            .max(AMG_MIN_FORCING);
         let step = normal.solve(&diag, lambda, &g, &mut delta, null, eta, &mut prof);
         factorizations += 1;
         let predicted = match step {
@@ -752,6 +765,13 @@ pub fn solve(
         let f_new = problem.cost(&x_new);
         prof.evaluate += t.elapsed().as_secs_f64();
         let rho = (f - f_new) / predicted.max(f64::MIN_POSITIVE);
+        tighten = if rho < 0.25 {
+            tighten * 0.1
+        } else if rho > 0.75 {
+            (tighten * 10.0).min(1.0)
+        } else {
+            tighten
+        };
         let accepted = match settings.method {
             Method::GaussNewton => f_new.is_finite(),
             Method::LevenbergMarquardt => rho > 0.0 && f_new.is_finite(),

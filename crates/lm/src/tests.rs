@@ -111,6 +111,14 @@ fn the_multigrid_linear_solver_reaches_the_cholesky_minimum() {
     let auto = solve(&g, &init, &s(LinearSolver::Auto), &mut rtr::Silent).unwrap();
     assert_eq!(auto.linear_solver, LinearSolver::Amg);
     assert_eq!(auto.report.cost, fa);
+    // From a poor start (poses perturbed by 1 m and 1 rad), through steps the model predicts
+    // poorly: the same minimum as Cholesky from there.
+    let far = posegraph::synthetic::perturb(&g.poses(), 1.0, 9);
+    let chol = solve(&g, &far, &s(LinearSolver::Cholesky), &mut rtr::Silent).unwrap();
+    let amg = solve(&g, &far, &s(LinearSolver::Amg), &mut rtr::Silent).unwrap();
+    let (fc, fa) = (chol.report.cost, amg.report.cost);
+    assert_eq!(amg.report.stop, rtr::StopReason::GradientTolerance);
+    assert!((fc - fa).abs() <= 1e-9 * fc, "{fc} vs {fa}");
     let (small, start) = random_graph(200, 20, 8);
     let auto = solve(&small, &start, &s(LinearSolver::Auto), &mut rtr::Silent).unwrap();
     assert_eq!(auto.linear_solver, LinearSolver::Cholesky);
