@@ -25,6 +25,13 @@ use std::time::{Duration, Instant};
 const PUDQ_AMG: &str = "pudq-rtr-amg";
 /// The scaling study's name for `pgo solve --solver lm-se2 --lm-linear-solver amg`.
 const LM_AMG: &str = "lm-se2-amg";
+/// The study's lines that pin a linear solver: name, `--solver`, and the flag with its value.
+const PINNED: [(&str, &str, &str, &str); 4] = [
+    ("pudq-rtr", "pudq-rtr", "--preconditioner", "cholesky"),
+    (PUDQ_AMG, "pudq-rtr", "--preconditioner", "amg"),
+    ("lm-se2", "lm-se2", "--lm-linear-solver", "cholesky"),
+    (LM_AMG, "lm-se2", "--lm-linear-solver", "amg"),
+];
 
 /// Arguments of `pgo scaling`.
 #[derive(Args)]
@@ -234,7 +241,7 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
         return Err(format!("--sizes {n}: a pose graph needs at least 2 poses").into());
     }
     for s in &a.solvers {
-        if s != "chordal" && s != PUDQ_AMG && s != LM_AMG {
+        if s != "chordal" && !PINNED.iter().any(|p| p.0 == s) {
             crate::solve::parse_solver(s)?;
         }
     }
@@ -304,28 +311,11 @@ pub(crate) fn run(a: ScalingArgs) -> CmdResult {
                         .arg("--output")
                         .arg(&out_file);
                 } else {
-                    match solver.as_str() {
-                        PUDQ_AMG => {
-                            cmd.args(["solve", "--solver", "pudq-rtr", "--preconditioner", "amg"])
+                    match PINNED.iter().find(|p| p.0 == solver) {
+                        Some(&(_, name, flag, value)) => {
+                            cmd.args(["solve", "--solver", name, flag, value])
                         }
-                        "pudq-rtr" => cmd.args([
-                            "solve",
-                            "--solver",
-                            "pudq-rtr",
-                            "--preconditioner",
-                            "cholesky",
-                        ]),
-                        LM_AMG => {
-                            cmd.args(["solve", "--solver", "lm-se2", "--lm-linear-solver", "amg"])
-                        }
-                        "lm-se2" => cmd.args([
-                            "solve",
-                            "--solver",
-                            "lm-se2",
-                            "--lm-linear-solver",
-                            "cholesky",
-                        ]),
-                        _ => cmd.args(["solve", "--solver", solver]),
+                        None => cmd.args(["solve", "--solver", solver]),
                     };
                     cmd.arg("--input")
                         .arg(&trial)

@@ -351,6 +351,16 @@ fn mul_add<const B: usize>(s: &mut [f64; B], m: &Block<B>, x: &[f64], sign: f64)
     }
 }
 
+/// `s += sign * m^T y` for one block: `(m^T y)_c` is column `c` of `m` dotted with `y` (`sign` is
+/// +-1, so `s - m^T y` rounds as a subtraction).
+#[inline(always)]
+fn mul_add_transpose<const B: usize>(s: &mut [f64], m: &Block<B>, y: &[f64; B], sign: f64) {
+    let m = m.as_slice();
+    for (c, sc) in s.iter_mut().enumerate() {
+        *sc += sign * (0..B).map(|k| m[c * B + k] * y[k]).sum::<f64>();
+    }
+}
+
 /// `c += a b` for blocks (column-major loops, unrolled for a constant `B`).
 #[inline(always)]
 fn mul_add_block<const B: usize>(c: &mut Block<B>, a: &Block<B>, b: &Block<B>) {
@@ -896,12 +906,7 @@ fn triangle_sweep<const B: usize>(
         mul_add(&mut y, &dinv[i], &s, 1.0);
         x[B * i..B * i + B].copy_from_slice(&y);
         for (j, m) in t.row(i) {
-            let aj = &mut acc[B * j..B * j + B];
-            let mt = m.as_slice();
-            for (c, ac) in aj.iter_mut().enumerate() {
-                // (t_ij^T y)_c = column c of t_ij dotted with y.
-                *ac += (0..B).map(|k| mt[c * B + k] * y[k]).sum::<f64>();
-            }
+            mul_add_transpose(&mut acc[B * j..B * j + B], m, &y, 1.0);
         }
     };
     if backward {
@@ -943,12 +948,7 @@ fn forward_sweep_with_residual<const B: usize>(
             if j == i {
                 mul_add(&mut own, m, &y, -1.0);
             } else {
-                let rj = &mut r[B * j..B * j + B];
-                let mt = m.as_slice();
-                for (c, rc) in rj.iter_mut().enumerate() {
-                    // (A_ij^T d)_c = column c of A_ij dotted with d.
-                    *rc -= (0..B).map(|k| mt[c * B + k] * d[k]).sum::<f64>();
-                }
+                mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
             }
         }
         r[B * i..B * i + B].copy_from_slice(&own);
