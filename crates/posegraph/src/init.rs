@@ -5,7 +5,10 @@
 
 use crate::error::GraphError;
 use crate::graph::PoseGraph;
-use crate::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, Ordering, SpdFactor};
+use crate::sparse::{
+    BlockPattern, BlockPatternBuilder, BlockValues, ND_MIN_BLOCKS, Ordering, SpdFactor,
+};
+use faer::c64;
 use nalgebra::{Matrix2, Vector2};
 use pudq::{Pose2, wrap_angle};
 use rand::rngs::StdRng;
@@ -81,18 +84,18 @@ pub fn initialize(
     }
 }
 
-/// 2x2-block pattern over the free (non-anchor) vertices, one off-diagonal block per edge.
-struct FreeBlocks {
-    pattern: BlockPattern<2>,
+/// `B x B`-block pattern over the free (non-anchor) vertices, one off-diagonal block per edge.
+struct FreeBlocks<const B: usize> {
+    pattern: BlockPattern<B>,
     /// Per edge: slot and transposition flag of its `(i, j)` block, if both ends are free.
     edge_slots: Vec<Option<(usize, bool)>>,
 }
 
-impl FreeBlocks {
+impl<const B: usize> FreeBlocks<B> {
     fn new(graph: &PoseGraph) -> Result<Self, GraphError> {
         let n = graph.num_vertices() - 1;
         // The scalar ordering below the nested-dissection switch (see `Ordering::AutoScalarAmd`).
-        let mut b = BlockPatternBuilder::<2>::new(n).ordering(Ordering::AutoScalarAmd);
+        let mut b = BlockPatternBuilder::<B>::new(n).ordering(Ordering::AutoScalarAmd);
         let edge_slots = graph
             .edges
             .iter()
@@ -107,7 +110,9 @@ impl FreeBlocks {
             edge_slots,
         })
     }
+}
 
+impl FreeBlocks<2> {
     /// Adds `m` as the block `(i, j)` of edge `k` (row `i`, column `j`; its transpose is implied).
     fn add_edge_block(&self, vals: &mut BlockValues<2>, k: usize, m: &Matrix2<f64>) {
         if let Some((slot, transposed)) = self.edge_slots[k] {
@@ -153,11 +158,23 @@ fn rot(theta: f64) -> Matrix2<f64> {
 /// `R_v`; the weighted linear least-squares problem `sum kappa_ij ||u_j - R(theta_ij) u_i||^2` with the
 /// anchor's `u` fixed is solved by sparse Cholesky, and each `u_v` is projected to SO(2) by
 /// normalization. Weights: `kappa_ij = I33`, the rotational entry of the edge information (as SE-Sync).
+/// From [`ND_MIN_BLOCKS`] free vertices (where the orderings are nested dissection) the same
+/// problem is solved with `u_v` as a complex number, `sum kappa_ij |u_j - e^(i theta_ij) u_i|^2`:
+/// every block of its 2x2-block normal equations is a scaled rotation, so the Hermitian scalar
+/// system is the same one at half the factorization's flops. Below, the 2x2 form is kept: SE-Sync's
+/// rounded estimates on the published trials depend on the rounding of this initialization (see
+/// [`Ordering::AutoScalarAmd`]).
 ///
 /// Translations: with the rotations fixed, `sum (t_j - t_i - R_i t_ij)^T W_ij (t_j - t_i - R_i t_ij)`
 /// with `W_ij = R_i Omega_tt R_i^T`, `Omega_tt` the 2x2 translational block of the information, is
 /// solved by sparse Cholesky with the anchor's translation fixed.
 pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphError> {
+    chordal(graph, graph.num_vertices() > ND_MIN_BLOCKS)
+}
+
+/// [`chordal_initialization`] with the rotation stage in complex form or not (measured at 10^6
+/// poses: 21.2 s instead of 23.7, the rotations' factorization and solve 3.8 s instead of 6.7).
+fn chordal(graph: &PoseGraph, complex: bool) -> Result<Vec<Pose2>, GraphError> {
     graph.check_solvable("graph")?;
     let n = graph.num_vertices();
     let anchor = graph.anchor();
@@ -165,46 +182,21 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
     if n == 1 {
         return Ok(vec![a_pose]);
     }
-    let blocks = FreeBlocks::new(graph)?;
-    let mut vals = blocks.pattern.values();
-    let mut rhs = vec![0.0; 2 * (n - 1)];
-    let add_rhs = |rhs: &mut [f64], v: usize, r: Vector2<f64>| {
-        rhs[2 * v] += r[0];
-        rhs[2 * v + 1] += r[1];
+    // Rotations in the gauge where the anchor has angle 0. The complex stage's factor is dropped
+    // before the 2x2 one is made, so the peak memory is the 2x2 factor's as before.
+    let (theta, blocks, mut factor) = if complex {
+        let theta = complex_rotations(graph)?;
+        (theta, FreeBlocks::<2>::new(graph)?, None)
+    } else {
+        let blocks = FreeBlocks::<2>::new(graph)?;
+        let mut factor = None;
+        let theta = block_rotations(graph, &blocks, &mut factor)?;
+        (theta, blocks, factor)
     };
 
-    // Rotations, in the gauge where the anchor has angle 0.
-    let u_a = Vector2::new(1.0, 0.0);
-    for (k, e) in graph.edges.iter().enumerate() {
-        let kappa = e.information[(2, 2)];
-        let r = rot(e.measurement.theta);
-        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
-        if let Some(i) = fi {
-            vals.add(blocks.pattern.diagonal(i), &(Matrix2::identity() * kappa));
-        }
-        if let Some(j) = fj {
-            vals.add(blocks.pattern.diagonal(j), &(Matrix2::identity() * kappa));
-        }
-        match (fi, fj) {
-            // Normal-equation blocks: H_ji = -kappa R_ij, so H_ij = -kappa R_ij^T.
-            (Some(_), Some(_)) => blocks.add_edge_block(&mut vals, k, &(-kappa * r.transpose())),
-            (None, Some(j)) => add_rhs(&mut rhs, j, kappa * r * u_a),
-            (Some(i), None) => add_rhs(&mut rhs, i, kappa * r.transpose() * u_a),
-            (None, None) => {}
-        }
-    }
-    let mut factor = None;
-    blocks.solve(&vals, &mut rhs, &mut factor)?;
-    let mut theta = vec![0.0; n];
-    for (v, th) in theta.iter_mut().enumerate() {
-        if let Some(f) = graph.free_index(v) {
-            *th = rhs[2 * f + 1].atan2(rhs[2 * f]);
-        }
-    }
-
     // Translations with the rotations fixed; anchor at the origin.
-    vals.clear();
-    rhs.iter_mut().for_each(|x| *x = 0.0);
+    let mut vals = blocks.pattern.values();
+    let mut rhs = vec![0.0; 2 * (n - 1)];
     for (k, e) in graph.edges.iter().enumerate() {
         let ri = rot(theta[e.i]);
         let info_t = e.information.fixed_view::<2, 2>(0, 0).into_owned();
@@ -237,6 +229,93 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
     }
     // Move the gauge so that the anchor keeps its input pose.
     Ok(poses.iter().map(|p| a_pose.compose(p)).collect())
+}
+
+fn add_rhs(rhs: &mut [f64], v: usize, r: Vector2<f64>) {
+    rhs[2 * v] += r[0];
+    rhs[2 * v + 1] += r[1];
+}
+
+/// The chordal rotations (angle per vertex, the anchor's 0) from the 2x2-block system, whose
+/// factor is left in `factor` for the translations.
+fn block_rotations(
+    graph: &PoseGraph,
+    blocks: &FreeBlocks<2>,
+    factor: &mut Option<SpdFactor>,
+) -> Result<Vec<f64>, GraphError> {
+    let mut vals = blocks.pattern.values();
+    let mut rhs = vec![0.0; 2 * (graph.num_vertices() - 1)];
+    let u_a = Vector2::new(1.0, 0.0);
+    for (k, e) in graph.edges.iter().enumerate() {
+        let kappa = e.information[(2, 2)];
+        let r = rot(e.measurement.theta);
+        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+        if let Some(i) = fi {
+            vals.add(blocks.pattern.diagonal(i), &(Matrix2::identity() * kappa));
+        }
+        if let Some(j) = fj {
+            vals.add(blocks.pattern.diagonal(j), &(Matrix2::identity() * kappa));
+        }
+        match (fi, fj) {
+            // Normal-equation blocks: H_ji = -kappa R_ij, so H_ij = -kappa R_ij^T.
+            (Some(_), Some(_)) => blocks.add_edge_block(&mut vals, k, &(-kappa * r.transpose())),
+            (None, Some(j)) => add_rhs(&mut rhs, j, kappa * r * u_a),
+            (Some(i), None) => add_rhs(&mut rhs, i, kappa * r.transpose() * u_a),
+            (None, None) => {}
+        }
+    }
+    blocks.solve(&vals, &mut rhs, factor)?;
+    Ok(rotation_angles(graph, |f| (rhs[2 * f], rhs[2 * f + 1])))
+}
+
+/// The chordal rotations from the complex form of the same system (`R_ij` is `e^(i theta_ij)`,
+/// `R_ij^T` its conjugate, the anchor's `u` is 1).
+fn complex_rotations(graph: &PoseGraph) -> Result<Vec<f64>, GraphError> {
+    let blocks = FreeBlocks::<1>::new(graph)?;
+    let zero = c64::new(0.0, 0.0);
+    let mut vals = vec![zero; blocks.pattern.num_slots()];
+    let mut rhs = vec![zero; graph.num_vertices() - 1];
+    for (k, e) in graph.edges.iter().enumerate() {
+        let kappa = e.information[(2, 2)];
+        let (s, c) = e.measurement.theta.sin_cos();
+        let z = c64::new(c, s);
+        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+        if let Some(i) = fi {
+            vals[blocks.pattern.diagonal(i)].re += kappa;
+        }
+        if let Some(j) = fj {
+            vals[blocks.pattern.diagonal(j)].re += kappa;
+        }
+        match (fi, fj) {
+            // H_ij = -kappa conj(z); the slot holds H_ji = -kappa z when transposed.
+            (Some(_), Some(_)) => {
+                if let Some((slot, transposed)) = blocks.edge_slots[k] {
+                    vals[slot] -= kappa * if transposed { z } else { z.conj() };
+                }
+            }
+            (None, Some(j)) => rhs[j] += kappa * z,
+            (Some(i), None) => rhs[i] += kappa * z.conj(),
+            (None, None) => {}
+        }
+    }
+    blocks
+        .pattern
+        .solve_hermitian(&vals, &mut rhs)
+        .map_err(GraphError::LinearAlgebra)?;
+    Ok(rotation_angles(graph, |f| (rhs[f].re, rhs[f].im)))
+}
+
+/// The angle of each vertex's relaxed rotation `u = (cos, sin)` (`u(f)` for free index `f`; the
+/// anchor's is 0).
+fn rotation_angles(graph: &PoseGraph, u: impl Fn(usize) -> (f64, f64)) -> Vec<f64> {
+    (0..graph.num_vertices())
+        .map(|v| {
+            graph.free_index(v).map_or(0.0, |f| {
+                let (c, s) = u(f);
+                s.atan2(c)
+            })
+        })
+        .collect()
 }
 
 /// Odometry initialization: composes measurements outward from the anchor along the spanning tree
@@ -314,4 +393,26 @@ pub fn random_initialization(graph: &PoseGraph, seed: u64) -> Vec<Pose2> {
             if v == anchor { a } else { a.compose(&p) }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn complex_rotation_stage_is_the_block_one() {
+        // The same least-squares problem in two forms, on random graphs with and without noise and
+        // with parallel edges and edges at the anchor in both directions: the estimates agree to
+        // the rounding.
+        for (n, extra, noise, seed) in [(2, 0, 0.0, 1), (40, 80, 0.05, 2), (300, 900, 0.3, 3)] {
+            let g = crate::synthetic::random_graph(n, extra, noise, seed);
+            assert!(g.edges.iter().any(|e| e.j == g.anchor()) || n == 2);
+            let (a, b) = (chordal(&g, false).unwrap(), chordal(&g, true).unwrap());
+            for (v, (p, q)) in a.iter().zip(&b).enumerate() {
+                let dt = (p.translation() - q.translation()).norm();
+                let dth = wrap_angle(p.theta - q.theta).abs();
+                assert!(dt < 1e-9 && dth < 1e-12, "n {n} vertex {v}: {p:?} vs {q:?}");
+            }
+        }
+    }
 }

@@ -15,10 +15,10 @@
 //! 1.9 s / 0.75 s, 3e5 6.9 s / 2.5 s. [`Ordering::Auto`] (the default) takes AMD below
 //! [`ND_MIN_BLOCKS`] blocks and nested dissection from there.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Conj, MatMut, Par, Side, c64};
 use nalgebra::SMatrix;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering as AtomicOrdering};
@@ -482,6 +482,11 @@ impl<const B: usize> BlockPattern<B> {
         }
     }
 
+    /// Number of slots (diagonal and off-diagonal blocks, in slot order).
+    pub fn num_slots(&self) -> usize {
+        self.pairs.len()
+    }
+
     /// Dimension of the matrix.
     pub fn dim(&self) -> usize {
         self.nblocks * B
@@ -544,6 +549,48 @@ impl<const B: usize> BlockPattern<B> {
                 format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
             })?;
         f.valid = true;
+        Ok(())
+    }
+}
+
+impl BlockPattern<1> {
+    /// Solves the Hermitian positive definite system of this (scalar) pattern with complex values
+    /// `vals` (one per slot: the entry `(max, min)` of its pair, so a diagonal slot's must be real)
+    /// into `rhs`, by one sparse Cholesky factorization. A complex unknown replaces a 2x2 block whose
+    /// blocks are all scaled rotations (e.g. the chordal initialization's rotation system): the
+    /// factor of the same ordering has a quarter of the entries and half the flops.
+    pub fn solve_hermitian(&self, vals: &[c64], rhs: &mut [c64]) -> Result<(), String> {
+        let m = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, vals)
+            .map_err(|e| format!("{e:?}"))?;
+        let par = parallelism();
+        let mut numeric = vec![c64::new(0.0, 0.0); self.llt.len_val()];
+        let req = StackReq::any_of(&[
+            self.llt
+                .factorize_numeric_llt_scratch::<c64>(par, Default::default()),
+            self.llt.solve_in_place_scratch::<c64>(1, par),
+        ]);
+        let mut scratch = MemBuffer::new(req);
+        let llt = self
+            .llt
+            .factorize_numeric_llt::<c64>(
+                &mut numeric,
+                m.as_ref(),
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut scratch),
+                Default::default(),
+            )
+            .map_err(|e| {
+                format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
+            })?;
+        let n = rhs.len();
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            par,
+            MemStack::new(&mut scratch),
+        );
         Ok(())
     }
 }
