@@ -230,6 +230,25 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
+    /// `y = self^T x` (a restriction by the prolongator: the scatter reads `x` in order and
+    /// writes `y`, the smaller vector; the terms are summed in the order of the row-by-row
+    /// product of the transpose, so the result is that product's bit for bit).
+    pub fn mul_transpose_vec(&self, x: &[f64], y: &mut [f64]) {
+        y.iter_mut().for_each(|v| *v = 0.0);
+        for i in 0..self.rows {
+            let xi = &x[B * i..B * i + B];
+            for (c, m) in self.row(i) {
+                let (m, yc) = (m.as_slice(), &mut y[B * c..B * c + B]);
+                // (m^T)[r][k] = m[k][r], stored at r * B + k.
+                for (k, &xk) in xi.iter().enumerate() {
+                    for (r, yr) in yc.iter_mut().enumerate() {
+                        *yr += m[r * B + k] * xk;
+                    }
+                }
+            }
+        }
+    }
+
     /// The pattern of the transpose (a counting sort by column keeps each row's columns sorted):
     /// its row pointers and columns, and the position in it of each stored block of `self`.
     fn transpose_pattern(&self) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
@@ -469,16 +488,15 @@ struct Level<const B: usize> {
     lower: Bsr<B>,
     upper: Bsr<B>,
     dinv: Vec<Block<B>>,
+    /// The prolongator; the restriction is its transpose, applied without being stored
+    /// ([`Bsr::mul_transpose_vec`]).
     p: Bsr<B>,
-    r: Bsr<B>,
     /// What [`Amg::rebuild`] keeps: the aggregates, the tentative prolongator (its pattern; the
-    /// values are recomputed), the estimate of `rho(D^-1 A)`, the pattern of `A P`, and the
-    /// position in `r` of each block of `p`.
+    /// values are recomputed), the estimate of `rho(D^-1 A)` and the pattern of `A P`.
     aggregates: Aggregates,
     pt: Bsr<B>,
     rho: f64,
     ap: Structure,
-    transpose: Vec<usize>,
     /// Per block of the coarse matrix, the position of its mirror `(j, i)` (the pattern is
     /// symmetric).
     coarse_mirror: Vec<usize>,
@@ -507,9 +525,6 @@ impl<const B: usize> Level<B> {
         let coarse_null = tentative(&self.aggregates, null, &mut self.pt)?;
         a.matmul_values(&self.pt, &mut self.p, slot);
         smooth(&mut self.p, &self.pt, &self.dinv, omega / self.rho);
-        for (k, &t) in self.transpose.iter().enumerate() {
-            self.r.val[t] = self.p.val[k].transpose();
-        }
         a.galerkin_values(
             &self.p,
             &self.ap,
@@ -558,18 +573,12 @@ impl<const B: usize> Amg<B> {
             let aggregates = Aggregates::new(agg, naggs);
             let pt = aggregates.pattern();
             let p = a.product_pattern(&pt);
-            let (ptr, col, transpose) = p.transpose_pattern();
-            let r = Bsr {
-                rows: p.cols,
-                cols: p.rows,
-                val: vec![Block::<B>::zeros(); col.len()],
-                ptr,
-                col,
-            };
+            let (ptr, col, _) = p.transpose_pattern();
+            let r = Structure { ptr, col };
             let ap = a.product_structure(&p);
-            let coarse = Structure::product(r.pattern(), ap.as_ref(), p.cols);
+            let coarse = Structure::product(r.as_ref(), ap.as_ref(), p.cols);
             let mut coarse = Bsr {
-                rows: r.rows,
+                rows: p.cols,
                 cols: p.cols,
                 val: vec![Block::<B>::zeros(); coarse.col.len()],
                 ptr: coarse.ptr,
@@ -588,12 +597,10 @@ impl<const B: usize> Amg<B> {
                 upper: Bsr::default(),
                 dinv,
                 p,
-                r,
                 aggregates,
                 pt,
                 rho,
                 ap,
-                transpose,
                 coarse_mirror,
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
@@ -701,7 +708,7 @@ impl<const B: usize> Amg<B> {
                 sweep = Sweep::Forward;
             }
             forward_sweep_with_residual(&lev.a, &lev.dinv, &w.b, &mut w.x, &mut w.r, sweep);
-            lev.r.mul_vec(&w.r, &mut below[0].b);
+            lev.p.mul_transpose_vec(&w.r, &mut below[0].b);
         }
         let last = work.last_mut().expect("one work set per level");
         last.x.copy_from_slice(&last.b);
