@@ -291,8 +291,15 @@ impl<const B: usize> Bsr<B> {
     }
 
     /// The values of `self * other` into `out`, which holds the pattern of that product (from
-    /// [`Bsr::product_pattern`]); `slot` is scratch, all `usize::MAX` between calls.
-    fn matmul_values(&self, other: &Self, out: &mut Self, slot: &mut Vec<usize>) {
+    /// [`Bsr::product_pattern`]); `slot` is scratch, all `usize::MAX` between calls. `finish(i,
+    /// cols, vals)` is called on each row of the product once it is summed, while it is in cache.
+    fn matmul_values(
+        &self,
+        other: &Self,
+        out: &mut Self,
+        slot: &mut Vec<usize>,
+        mut finish: impl FnMut(usize, &[usize], &mut [Block<B>]),
+    ) {
         slot.resize(other.cols.max(slot.len()), usize::MAX);
         for i in 0..self.rows {
             let r = out.ptr[i]..out.ptr[i + 1];
@@ -305,9 +312,10 @@ impl<const B: usize> Bsr<B> {
                     mul_add_block(&mut out.val[slot[j]], a, b);
                 }
             }
-            for k in r {
+            for k in r.clone() {
                 slot[out.col[k]] = usize::MAX;
             }
+            finish(i, &out.col[r.clone()], &mut out.val[r]);
         }
     }
 
@@ -401,7 +409,7 @@ impl<const B: usize> Bsr<B> {
     #[cfg(test)]
     fn matmul(&self, other: &Self) -> Self {
         let mut out = self.product_pattern(other);
-        self.matmul_values(other, &mut out, &mut Vec::new());
+        self.matmul_values(other, &mut out, &mut Vec::new(), |_, _, _| {});
         out
     }
 
@@ -523,8 +531,16 @@ impl<const B: usize> Level<B> {
     ) -> Result<Vec<Block<B>>, String> {
         inverse_diagonal(a, &mut self.dinv)?;
         let coarse_null = tentative(&self.aggregates, null, &mut self.pt)?;
-        a.matmul_values(&self.pt, &mut self.p, slot);
-        smooth(&mut self.p, &self.pt, &self.dinv, omega / self.rho);
+        // P = (I - w D^-1 A) P_t, each row as soon as its row of A P_t is summed (the pattern of
+        // A P_t contains P_t's: one block per row, in the aggregate's column).
+        let (pt, dinv, w) = (&self.pt, &self.dinv, omega / self.rho);
+        a.matmul_values(pt, &mut self.p, slot, |i, cols, vals| {
+            let (c0, t, d) = (pt.col[i], pt.val[i], dinv[i]);
+            for (&c, v) in cols.iter().zip(vals) {
+                let m = (d * *v) * (-w);
+                *v = if c == c0 { t + m } else { m };
+            }
+        });
         a.galerkin_values(
             &self.p,
             &self.ap,
@@ -810,18 +826,6 @@ impl Work {
             b: vec![0.0; n],
             x: vec![0.0; n],
             r: vec![0.0; n],
-        }
-    }
-}
-
-/// `P = (I - w D^-1 A) P_t` in place, where `p` holds `A P_t` (whose pattern contains `P_t`'s: one
-/// block per row, in the aggregate's column).
-fn smooth<const B: usize>(p: &mut Bsr<B>, pt: &Bsr<B>, dinv: &[Block<B>], w: f64) {
-    for (i, d) in dinv.iter().enumerate() {
-        let (c0, t) = (pt.col[i], pt.val[i]);
-        for k in p.ptr[i]..p.ptr[i + 1] {
-            let m = (d * p.val[k]) * (-w);
-            p.val[k] = if p.col[k] == c0 { t + m } else { m };
         }
     }
 }
