@@ -326,8 +326,8 @@ impl<const B: usize> Bsr<B> {
     /// with `d <= c` is added to the coarse block `(c, d)`. The upper blocks are then the transposes
     /// of their mirrors (`mirror`, from [`Bsr::transpose_pattern`]) and the diagonal blocks are
     /// symmetrized, so the result is exactly symmetric, as the symmetric V-cycle assumes. The sums
-    /// run in the order of the row-by-row product `P^T (A P)` (10^6 poses, finest level: 0.55 s with
-    /// `A P` stored, and 507 MB less memory without it).
+    /// run in the order of the row-by-row product `P^T (A P)`. At 10^6 poses the finest level's
+    /// product takes 0.53-0.57 s, as with `A P` stored (0.55 s), in 507 MB less memory.
     fn galerkin_values(
         &self,
         p: &Self,
