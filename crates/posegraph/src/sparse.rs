@@ -15,9 +15,10 @@
 //! 1.9 s / 0.75 s, 3e5 6.9 s / 2.5 s. [`Ordering::Auto`] (the default) takes AMD below
 //! [`ND_MIN_BLOCKS`] blocks and nested dissection from there.
 
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{Argsort, Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
+use faer::traits::ComplexField;
 use faer::{Conj, MatMut, Par, Side, c64};
 use nalgebra::SMatrix;
 use std::sync::Arc;
@@ -532,24 +533,8 @@ impl<const B: usize> BlockPattern<B> {
         if !Arc::ptr_eq(&self.llt, &f.symbolic) {
             *f = SpdFactor::new(self.llt.clone());
         }
-        f.valid = false;
         let m = self.matrix(values);
-        let stack = MemStack::new(&mut f.scratch);
-        f.symbolic
-            .factorize_numeric_llt::<f64>(
-                &mut f.numeric,
-                m.as_ref(),
-                Side::Lower,
-                Default::default(),
-                f.par,
-                stack,
-                Default::default(),
-            )
-            .map_err(|e| {
-                format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
-            })?;
-        f.valid = true;
-        Ok(())
+        f.factor_matrix(m.as_ref())
     }
 }
 
@@ -562,54 +547,29 @@ impl BlockPattern<1> {
     pub fn solve_hermitian(&self, vals: &[c64], rhs: &mut [c64]) -> Result<(), String> {
         let m = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, vals)
             .map_err(|e| format!("{e:?}"))?;
-        let par = parallelism();
-        let mut numeric = vec![c64::new(0.0, 0.0); self.llt.len_val()];
-        let req = StackReq::any_of(&[
-            self.llt
-                .factorize_numeric_llt_scratch::<c64>(par, Default::default()),
-            self.llt.solve_in_place_scratch::<c64>(1, par),
-        ]);
-        let mut scratch = MemBuffer::new(req);
-        let llt = self
-            .llt
-            .factorize_numeric_llt::<c64>(
-                &mut numeric,
-                m.as_ref(),
-                Side::Lower,
-                Default::default(),
-                par,
-                MemStack::new(&mut scratch),
-                Default::default(),
-            )
-            .map_err(|e| {
-                format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
-            })?;
-        let n = rhs.len();
-        llt.solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(rhs, n, 1),
-            par,
-            MemStack::new(&mut scratch),
-        );
+        let mut f = SpdFactor::<c64>::new(self.llt.clone());
+        f.factor_matrix(m.as_ref())?;
+        f.solve_in_place(rhs);
         Ok(())
     }
 }
 
-/// A numeric sparse Cholesky factorization, with its buffers kept for refactorization.
-pub struct SpdFactor {
+/// A numeric sparse Cholesky factorization (real symmetric, or complex Hermitian for `c64`), with
+/// its buffers kept for refactorization.
+pub struct SpdFactor<T = f64> {
     symbolic: Arc<SymbolicCholesky<usize>>,
-    numeric: Vec<f64>,
+    numeric: Vec<T>,
     scratch: MemBuffer,
     valid: bool,
     /// Fixed at creation, so the scratch always fits.
     par: Par,
 }
 
-impl SpdFactor {
+impl<T: ComplexField + Default + Clone> SpdFactor<T> {
     fn new(symbolic: Arc<SymbolicCholesky<usize>>) -> Self {
-        let numeric = vec![0.0; symbolic.len_val()];
+        let numeric = vec![T::default(); symbolic.len_val()];
         let par = parallelism();
-        let req = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
+        let req = symbolic.factorize_numeric_llt_scratch::<T>(par, Default::default());
         SpdFactor {
             symbolic,
             numeric,
@@ -619,26 +579,46 @@ impl SpdFactor {
         }
     }
 
+    /// Factors `m` (lower triangle, the symbolic analysis's pattern) into this factor's buffers.
+    fn factor_matrix(&mut self, m: SparseColMatRef<'_, usize, T>) -> Result<(), String> {
+        self.valid = false;
+        self.symbolic
+            .factorize_numeric_llt::<T>(
+                &mut self.numeric,
+                m,
+                Side::Lower,
+                Default::default(),
+                self.par,
+                MemStack::new(&mut self.scratch),
+                Default::default(),
+            )
+            .map_err(|e| {
+                format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
+            })?;
+        self.valid = true;
+        Ok(())
+    }
+
     /// `true` when the last factorization succeeded.
     pub fn is_valid(&self) -> bool {
         self.valid
     }
 
     /// Solves `A x = b` in place (the factorization must be valid).
-    pub fn solve_in_place(&self, rhs: &mut [f64]) {
+    pub fn solve_in_place(&self, rhs: &mut [T]) {
         self.solve_many_in_place(rhs, 1);
     }
 
     /// Solves `A X = B` in place for `ncols` right-hand sides stored column-major (`rhs.len()` is
     /// `dim * ncols`): one pass over the factor for all of them.
-    pub fn solve_many_in_place(&self, rhs: &mut [f64], ncols: usize) {
+    pub fn solve_many_in_place(&self, rhs: &mut [T], ncols: usize) {
         debug_assert!(self.valid);
         if ncols == 0 {
             return;
         }
         let n = rhs.len() / ncols;
         let llt = LltRef::new(&self.symbolic, &self.numeric);
-        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(ncols, self.par));
+        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<T>(ncols, self.par));
         llt.solve_in_place_with_conj(
             Conj::No,
             MatMut::from_column_major_slice_mut(rhs, n, ncols),
