@@ -167,14 +167,21 @@ fn rot(theta: f64) -> Matrix2<f64> {
 ///
 /// Translations: with the rotations fixed, `sum (t_j - t_i - R_i t_ij)^T W_ij (t_j - t_i - R_i t_ij)`
 /// with `W_ij = R_i Omega_tt R_i^T`, `Omega_tt` the 2x2 translational block of the information, is
-/// solved by sparse Cholesky with the anchor's translation fixed.
+/// solved by sparse Cholesky with the anchor's translation fixed. From [`ND_MIN_BLOCKS`] free
+/// vertices the weights are isotropic, `W_ij = tau_ij I` with `tau_ij = tr(Omega_tt) / 2` (SE-Sync's
+/// choice for its translations): the system is then a weighted graph Laplacian on the rotation
+/// stage's scalar pattern and ordering, one real factorization for both coordinates, instead of a
+/// 2x2-block system with its own symbolic analysis. Measured on the 10^6-pose city: the
+/// initialization 22.5 -> 15.3 s (the whole PUDQ-RTR process 104.2 -> 97.5 s), and PUDQ-RTR from
+/// it takes the same 18 iterations (75 tCG steps against 72); at 10^5 1.57 -> 1.21 s, 11 iterations
+/// either way (49 tCG steps against 45).
 pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphError> {
     chordal(graph, graph.num_vertices() > ND_MIN_BLOCKS)
 }
 
-/// [`chordal_initialization`] with the rotation stage in complex form or not (measured at 10^6
-/// poses: 21.2 s instead of 23.7, the rotations' factorization and solve 3.8 s instead of 6.7).
-fn chordal(graph: &PoseGraph, complex: bool) -> Result<Vec<Pose2>, GraphError> {
+/// [`chordal_initialization`] in its large-map form (complex rotations, isotropic translations)
+/// or not.
+fn chordal(graph: &PoseGraph, large: bool) -> Result<Vec<Pose2>, GraphError> {
     graph.check_solvable("graph")?;
     let n = graph.num_vertices();
     let anchor = graph.anchor();
@@ -182,21 +189,45 @@ fn chordal(graph: &PoseGraph, complex: bool) -> Result<Vec<Pose2>, GraphError> {
     if n == 1 {
         return Ok(vec![a_pose]);
     }
-    // Rotations in the gauge where the anchor has angle 0. The complex stage's factor is dropped
-    // before the 2x2 one is made, so the peak memory is the 2x2 factor's as before.
-    let (theta, blocks, mut factor) = if complex {
-        let theta = complex_rotations(graph)?;
-        (theta, FreeBlocks::<2>::new(graph)?, None)
+    // Rotations in the gauge where the anchor has angle 0, then translations with the anchor at
+    // the origin, as `(x, y)` per free vertex.
+    let (theta, t) = if large {
+        let blocks = FreeBlocks::<1>::new(graph)?;
+        let theta = complex_rotations(graph, &blocks)?;
+        let t = isotropic_translations(graph, &blocks, &theta)?;
+        (theta, t)
     } else {
         let blocks = FreeBlocks::<2>::new(graph)?;
         let mut factor = None;
         let theta = block_rotations(graph, &blocks, &mut factor)?;
-        (theta, blocks, factor)
+        let t = translations(graph, &blocks, &theta, &mut factor)?;
+        (theta, t)
     };
+    let poses: Vec<Pose2> = (0..n)
+        .map(|v| match graph.free_index(v) {
+            Some(f) => Pose2::new(t[f].0, t[f].1, wrap_angle(theta[v])),
+            None => Pose2::identity(),
+        })
+        .collect();
+    if poses.iter().any(|p| !p.is_finite()) {
+        return Err(GraphError::LinearAlgebra(
+            "chordal initialization produced non-finite poses".into(),
+        ));
+    }
+    // Move the gauge so that the anchor keeps its input pose.
+    Ok(poses.iter().map(|p| a_pose.compose(p)).collect())
+}
 
-    // Translations with the rotations fixed; anchor at the origin.
+/// The chordal translations with the information's 2x2 weights, on the rotation stage's pattern
+/// and factor.
+fn translations(
+    graph: &PoseGraph,
+    blocks: &FreeBlocks<2>,
+    theta: &[f64],
+    factor: &mut Option<SpdFactor>,
+) -> Result<Vec<(f64, f64)>, GraphError> {
     let mut vals = blocks.pattern.values();
-    let mut rhs = vec![0.0; 2 * (n - 1)];
+    let mut rhs = vec![0.0; 2 * (graph.num_vertices() - 1)];
     for (k, e) in graph.edges.iter().enumerate() {
         let ri = rot(theta[e.i]);
         let info_t = e.information.fixed_view::<2, 2>(0, 0).into_owned();
@@ -215,20 +246,42 @@ fn chordal(graph: &PoseGraph, complex: bool) -> Result<Vec<Pose2>, GraphError> {
             blocks.add_edge_block(&mut vals, k, &(-w));
         }
     }
-    blocks.solve(&vals, &mut rhs, &mut factor)?;
-    let poses: Vec<Pose2> = (0..n)
-        .map(|v| match graph.free_index(v) {
-            Some(f) => Pose2::new(rhs[2 * f], rhs[2 * f + 1], wrap_angle(theta[v])),
-            None => Pose2::identity(),
-        })
-        .collect();
-    if poses.iter().any(|p| !p.is_finite()) {
-        return Err(GraphError::LinearAlgebra(
-            "chordal initialization produced non-finite poses".into(),
-        ));
+    blocks.solve(&vals, &mut rhs, factor)?;
+    Ok(rhs.chunks_exact(2).map(|c| (c[0], c[1])).collect())
+}
+
+/// The chordal translations with isotropic weights `tr(Omega_tt) / 2`: a weighted Laplacian of the
+/// scalar pattern, solved for the two coordinates as two right-hand sides.
+fn isotropic_translations(
+    graph: &PoseGraph,
+    blocks: &FreeBlocks<1>,
+    theta: &[f64],
+) -> Result<Vec<(f64, f64)>, GraphError> {
+    let m = graph.num_vertices() - 1;
+    let mut vals = blocks.pattern.values();
+    // Column-major: the x coordinates, then the y coordinates.
+    let mut rhs = vec![0.0; 2 * m];
+    for (k, e) in graph.edges.iter().enumerate() {
+        let tau = 0.5 * (e.information[(0, 0)] + e.information[(1, 1)]);
+        let d = tau * (rot(theta[e.i]) * e.measurement.translation());
+        let (fi, fj) = (graph.free_index(e.i), graph.free_index(e.j));
+        for (f, sign) in [(fi, -1.0), (fj, 1.0)] {
+            if let Some(v) = f {
+                vals.vals[blocks.pattern.diagonal(v)] += tau;
+                rhs[v] += sign * d[0];
+                rhs[m + v] += sign * d[1];
+            }
+        }
+        if let Some((slot, _)) = blocks.edge_slots[k] {
+            vals.vals[slot] -= tau;
+        }
     }
-    // Move the gauge so that the anchor keeps its input pose.
-    Ok(poses.iter().map(|p| a_pose.compose(p)).collect())
+    let factor = blocks
+        .pattern
+        .factor(&vals)
+        .map_err(GraphError::LinearAlgebra)?;
+    factor.solve_many_in_place(&mut rhs, 2);
+    Ok((0..m).map(|v| (rhs[v], rhs[m + v])).collect())
 }
 
 fn add_rhs(rhs: &mut [f64], v: usize, r: Vector2<f64>) {
@@ -270,8 +323,7 @@ fn block_rotations(
 
 /// The chordal rotations from the complex form of the same system (`R_ij` is `e^(i theta_ij)`,
 /// `R_ij^T` its conjugate, the anchor's `u` is 1).
-fn complex_rotations(graph: &PoseGraph) -> Result<Vec<f64>, GraphError> {
-    let blocks = FreeBlocks::<1>::new(graph)?;
+fn complex_rotations(graph: &PoseGraph, blocks: &FreeBlocks<1>) -> Result<Vec<f64>, GraphError> {
     let zero = c64::new(0.0, 0.0);
     let mut vals = vec![zero; blocks.pattern.num_slots()];
     let mut rhs = vec![zero; graph.num_vertices() - 1];
@@ -400,13 +452,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn complex_rotation_stage_is_the_block_one() {
-        // The same least-squares problem in two forms, on random graphs with and without noise and
-        // with parallel edges and edges at the anchor in both directions: the estimates agree to
-        // the rounding.
+    fn large_map_form_is_the_block_one() {
+        // The same least-squares problems in two forms, on random graphs with and without noise and
+        // with parallel edges and edges at the anchor in both directions. The rotations agree to the
+        // rounding; so do the translations where the translational information is isotropic (where
+        // it is not, the large-map form weights them isotropically, so they differ).
         for (n, extra, noise, seed) in [(2, 0, 0.0, 1), (40, 80, 0.05, 2), (300, 900, 0.3, 3)] {
-            let g = crate::synthetic::random_graph(n, extra, noise, seed);
+            let mut g = crate::synthetic::random_graph(n, extra, noise, seed);
             assert!(g.edges.iter().any(|e| e.j == g.anchor()) || n == 2);
+            let (a, b) = (chordal(&g, false).unwrap(), chordal(&g, true).unwrap());
+            for (v, (p, q)) in a.iter().zip(&b).enumerate() {
+                let dth = wrap_angle(p.theta - q.theta).abs();
+                assert!(dth < 1e-12, "n {n} vertex {v}: {p:?} vs {q:?}");
+            }
+            for e in &mut g.edges {
+                let tau = 1.0 + e.information[(0, 0)];
+                e.information[(0, 1)] = 0.0;
+                e.information[(1, 0)] = 0.0;
+                e.information[(0, 0)] = tau;
+                e.information[(1, 1)] = tau;
+            }
             let (a, b) = (chordal(&g, false).unwrap(), chordal(&g, true).unwrap());
             for (v, (p, q)) in a.iter().zip(&b).enumerate() {
                 let dt = (p.translation() - q.translation()).norm();
