@@ -362,7 +362,7 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
 }
 
 /// The fill-reducing ordering of the block graph of `pairs` (`perm[k]` = the block eliminated k-th):
-/// METIS nested dissection when `nd`, else faer's AMD. Remembered for the last block graph ordered
+/// nested dissection when `nd` ([`chains_then_metis`]), else faer's AMD. Remembered for the last block graph ordered
 /// in this process: the chordal initialization (2x2 blocks) and the solver (3x3 blocks) order the
 /// same graph of free vertices, and METIS takes 7 s of it at 10^6 poses.
 fn cached_block_ordering(
@@ -387,7 +387,7 @@ fn cached_block_ordering(
     } else {
         let (xadj, adj) = block_graph(nblocks, pairs);
         if nd {
-            metis_nd(nblocks, &xadj, &adj)?
+            chains_then_metis(nblocks, &xadj, &adj)?
         } else {
             amd_order(nblocks, &xadj, &adj)?
         }
@@ -416,6 +416,76 @@ fn amd_order(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, Stri
     )
     .map_err(|e| format!("AMD ordering failed: {e:?}"))?;
     Ok(perm)
+}
+
+/// A nested-dissection order that first eliminates the vertices of degree 2 (chains of odometry
+/// without loop closures: 19% of the 10^6-pose city), then orders by METIS the graph that remains,
+/// where each chain `a - v_1 - ... - v_k - b` has become the edge `a - b`. Eliminating `v_1..v_k`
+/// in order fills only `a - v_2, ..., a - b`, so the factor is that of the remaining graph's order
+/// plus two entries per chain vertex, and METIS partitions a smaller graph. Measured: the 10^6
+/// chordal initialization's process 19.1-20.3 -> 17.9 s; at 10^5 the Gauss-Newton factor's flops
+/// 1.423e10 -> 1.386e10 (36.74 -> 36.51 million entries).
+fn chains_then_metis(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, String> {
+    let deg = |v: usize| xadj[v + 1] - xadj[v];
+    let nbrs = |v: usize| &adj[xadj[v]..xadj[v + 1]];
+    let mut order = Vec::new();
+    let mut eliminated = vec![false; n];
+    let mut extra = Vec::new();
+    for v in 0..n {
+        if deg(v) != 2 || eliminated[v] {
+            continue;
+        }
+        // Walk to one end of v's chain, then along it to the other end, eliminating as we go.
+        let (mut prev, mut cur) = (v, nbrs(v)[0]);
+        while deg(cur) == 2 && cur != v {
+            let next = next_in_chain(nbrs(cur), prev);
+            (prev, cur) = (cur, next);
+        }
+        let a = cur;
+        let (mut prev, mut cur) = (a, prev);
+        if a == v {
+            // A cycle of degree-2 vertices alone: eliminate it all.
+            (prev, cur) = (v, nbrs(v)[0]);
+            order.push(v);
+            eliminated[v] = true;
+        }
+        while deg(cur) == 2 && !eliminated[cur] {
+            order.push(cur);
+            eliminated[cur] = true;
+            let next = next_in_chain(nbrs(cur), prev);
+            (prev, cur) = (cur, next);
+        }
+        if a != v && a != cur {
+            extra.push((a, cur));
+        }
+    }
+    if order.is_empty() {
+        return metis_nd(n, xadj, adj);
+    }
+    // The remaining graph, renumbered.
+    let kept: Vec<usize> = (0..n).filter(|&v| !eliminated[v]).collect();
+    let mut index = vec![usize::MAX; n];
+    for (k, &v) in kept.iter().enumerate() {
+        index[v] = k;
+    }
+    let mut pairs: Vec<(usize, usize)> = extra.iter().map(|&(a, b)| (index[a], index[b])).collect();
+    for &v in &kept {
+        pairs.extend(
+            nbrs(v)
+                .iter()
+                .filter(|&&w| w < v && !eliminated[w])
+                .map(|&w| (index[v], index[w])),
+        );
+    }
+    let (rx, ra) = block_graph(kept.len(), &pairs);
+    let rest = metis_nd(kept.len(), &rx, &ra)?;
+    order.extend(rest.iter().map(|&k| kept[k]));
+    Ok(order)
+}
+
+/// The neighbour of a degree-2 vertex other than `prev` (either one if both are `prev`).
+fn next_in_chain(nbrs: &[usize], prev: usize) -> usize {
+    if nbrs[0] == prev { nbrs[1] } else { nbrs[0] }
 }
 
 /// METIS nested dissection (`METIS_NodeND`) of a CSR graph.
@@ -720,6 +790,84 @@ mod tests {
         for k in 0..6 {
             assert!((many[k] - xd[k]).abs() < 1e-12 && (many[6 + k] - 2.0 * xd[k]).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn chains_are_eliminated_first_and_the_order_solves() {
+        // A 12x12 grid (its corners have degree 2), a chain between two grid vertices, a chain
+        // from a grid vertex back to itself, a dangling chain ending in a leaf, a separate cycle
+        // of four and an isolated vertex.
+        let side = 12;
+        let mut pairs = Vec::new();
+        for r in 0..side {
+            for c in 0..side {
+                let k = r * side + c;
+                if c + 1 < side {
+                    pairs.push((k, k + 1));
+                }
+                if r + 1 < side {
+                    pairs.push((k, k + side));
+                }
+            }
+        }
+        let mut n = side * side;
+        let mut path = |from: usize, len: usize, to: Option<usize>, pairs: &mut Vec<_>| {
+            let mut prev = from;
+            for _ in 0..len {
+                pairs.push((prev, n));
+                prev = n;
+                n += 1;
+            }
+            if let Some(t) = to {
+                pairs.push((prev, t));
+            }
+        };
+        path(13, 5, Some(100), &mut pairs);
+        path(50, 3, Some(50), &mut pairs);
+        path(70, 4, None, &mut pairs);
+        let cycle = n;
+        pairs.extend([
+            (cycle, cycle + 1),
+            (cycle + 1, cycle + 2),
+            (cycle + 2, cycle + 3),
+        ]);
+        pairs.push((cycle + 3, cycle));
+        n += 5;
+        let (xadj, adj) = block_graph(n, &pairs);
+        let perm = chains_then_metis(n, &xadj, &adj).unwrap();
+        let mut sorted = perm.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        // The degree-2 vertices (the corners, 5 + 3 + 3 chain vertices, the cycle) come first.
+        let deg2 = (0..n).filter(|&v| xadj[v + 1] - xadj[v] == 2).count();
+        assert_eq!(deg2, 4 + 5 + 3 + 3 + 4);
+        assert!(perm[..deg2].iter().all(|&v| xadj[v + 1] - xadj[v] == 2));
+        // The order factors the graph's Laplacian plus the identity, and the solve is exact.
+        let mut b = BlockPatternBuilder::<1>::new(n).ordering(Ordering::NestedDissection);
+        let slots: Vec<_> = pairs
+            .iter()
+            .map(|&(i, j)| b.push_off_diagonal(i, j).0)
+            .collect();
+        let pat = b.build().unwrap();
+        let mut v = pat.values();
+        let mut dense = nalgebra::DMatrix::<f64>::identity(n, n);
+        for k in 0..n {
+            v.vals[pat.diagonal(k)] = 1.0;
+        }
+        for (&(i, j), &slot) in pairs.iter().zip(&slots) {
+            v.vals[pat.diagonal(i)] += 1.0;
+            v.vals[pat.diagonal(j)] += 1.0;
+            v.vals[slot] -= 1.0;
+            dense[(i, i)] += 1.0;
+            dense[(j, j)] += 1.0;
+            dense[(i, j)] -= 1.0;
+            dense[(j, i)] -= 1.0;
+        }
+        let rhs: Vec<f64> = (0..n).map(|k| (k as f64 * 0.37).sin()).collect();
+        let mut x = rhs.clone();
+        pat.factor(&v).unwrap().solve_in_place(&mut x);
+        let r = &dense * nalgebra::DVector::from_vec(x) - nalgebra::DVector::from_vec(rhs);
+        assert!(r.amax() < 1e-12, "{}", r.amax());
     }
 
     #[test]
