@@ -122,7 +122,7 @@ impl FreeBlocks<2> {
 
     /// Solves the system of `vals` into `rhs`, refactoring into `factor` when there is one (the
     /// rotation and translation systems share the pattern, and a fresh factor is first-touch
-    /// memory: 1.7 GB at 10^6 poses; city10000's initialization takes 39 ms instead of 45).
+    /// memory: city10000's initialization takes 39 ms instead of 45).
     fn solve(
         &self,
         vals: &BlockValues<2>,

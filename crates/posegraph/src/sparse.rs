@@ -5,7 +5,8 @@
 //! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
 //!
 //! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree or METIS's nested
-//! dissection (`NodeND`, built from source by `metis-sys`), either of the block graph (one node per
+//! dissection (`NodeND`, built from source by `metis-sys`, after the chains of degree-2 blocks are
+//! eliminated), either of the block graph (one node per
 //! block row, one edge per off-diagonal block), expanded to the scalar rows with each block's rows
 //! together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
 //! 1,452,276 factor entries against 1,453,527) and takes 13 ms less of city10000's setup. Pose
@@ -99,7 +100,7 @@ pub enum Ordering {
     /// AMD below [`ND_MIN_BLOCKS`] blocks, nested dissection from there (default).
     #[default]
     Auto,
-    /// METIS nested dissection of the block graph.
+    /// Nested dissection of the block graph: its chains of degree-2 blocks first, then METIS.
     NestedDissection,
     /// faer's approximate minimum degree of the block graph.
     Amd,
