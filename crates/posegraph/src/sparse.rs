@@ -5,7 +5,7 @@
 //! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
 //!
 //! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree or METIS's nested
-//! dissection (`NodeND`, built from source by `metis-sys`, after the chains of degree-2 blocks are
+//! dissection (`NodeND`, built from source by `metis-sys`, after the blocks of low degree are
 //! eliminated), either of the block graph (one node per
 //! block row, one edge per off-diagonal block), expanded to the scalar rows with each block's rows
 //! together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
@@ -100,7 +100,7 @@ pub enum Ordering {
     /// AMD below [`ND_MIN_BLOCKS`] blocks, nested dissection from there (default).
     #[default]
     Auto,
-    /// Nested dissection of the block graph: its chains of degree-2 blocks first, then METIS.
+    /// Nested dissection of the block graph: its blocks of low degree first, then METIS.
     NestedDissection,
     /// faer's approximate minimum degree of the block graph.
     Amd,
@@ -363,7 +363,7 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
 }
 
 /// The fill-reducing ordering of the block graph of `pairs` (`perm[k]` = the block eliminated k-th):
-/// nested dissection when `nd` ([`chains_then_metis`]), else faer's AMD. Remembered for the last block graph ordered
+/// nested dissection when `nd` ([`low_degree_then_metis`]), else faer's AMD. Remembered for the last block graph ordered
 /// in this process: the chordal initialization (2x2 blocks) and the solver (3x3 blocks) order the
 /// same graph of free vertices, and METIS takes 7 s of it at 10^6 poses.
 fn cached_block_ordering(
@@ -388,7 +388,7 @@ fn cached_block_ordering(
     } else {
         let (xadj, adj) = block_graph(nblocks, pairs);
         if nd {
-            chains_then_metis(nblocks, &xadj, &adj)?
+            low_degree_then_metis(nblocks, &xadj, &adj)?
         } else {
             amd_order(nblocks, &xadj, &adj)?
         }
@@ -419,19 +419,39 @@ fn amd_order(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, Stri
     Ok(perm)
 }
 
-/// A nested-dissection order that first eliminates the vertices of degree 2 (chains of odometry
-/// without loop closures: 19% of the 10^6-pose city), then orders by METIS the graph that remains,
-/// where each chain `a - v_1 - ... - v_k - b` has become the edge `a - b`. Eliminating `v_1..v_k`
-/// in order fills only `a - v_2, ..., a - b`, so the factor is that of the remaining graph's order
-/// plus two entries per chain vertex, and METIS partitions a smaller graph. Measured: the 10^6
-/// chordal initialization's process 19.1-20.3 -> 17.9 s; at 10^5 the Gauss-Newton factor's flops
-/// 1.423e10 -> 1.386e10 (36.74 -> 36.51 million entries).
-fn chains_then_metis(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, String> {
+/// A nested-dissection order that first eliminates the vertices of low degree, whose elimination
+/// fills little, then orders by METIS the (smaller) graph that remains:
+/// 1. the vertices of degree 2, chain by chain (odometry without loop closures: 19% of the
+///    10^6-pose city). Eliminating a chain `a - v_1 - ... - v_k - b` in order fills only
+///    `a - v_2, ..., a - b`: in the graph that remains it is the edge `a - b`;
+/// 2. then an independent set of the vertices of degree at most 3 in that graph (22% of what is
+///    left at 10^6), each one's neighbours joined into a clique (mostly edges already there).
+///
+/// Measured (one more such pass, or degree 4 or 5, gave no fewer flops): at 10^6 METIS orders
+/// 629,711 vertices instead of 10^6 in 5.9 s instead of 9.3 (7.2 s after the chains alone), and
+/// the chordal process takes 19.1-20.3 s before, 15.3-17.5 s with the chains, 14.2-16.8 s with
+/// both (medians of 5 interleaved runs: 16.7 and 16.1 s); at 10^5 the Gauss-Newton factor's flops
+/// 1.423e10 -> 1.386e10 (chains) -> 1.345e10, entries 36.74 -> 36.51 -> 35.79 million.
+fn low_degree_then_metis(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usize>, String> {
+    let (mut order, eliminated, fill) = chains(n, xadj, adj);
+    let (kept1, x1, a1) = remaining_graph(xadj, adj, &eliminated, &fill);
+    let (order2, eliminated, fill) = independent_low_degree(kept1.len(), &x1, &a1, 3);
+    let (kept2, x2, a2) = remaining_graph(&x1, &a1, &eliminated, &fill);
+    let rest = metis_nd(kept2.len(), &x2, &a2)?;
+    order.extend(order2.iter().map(|&v| kept1[v]));
+    order.extend(rest.iter().map(|&v| kept1[kept2[v]]));
+    Ok(order)
+}
+
+/// The chains of degree-2 vertices of a CSR graph, eliminated in order: the order, the eliminated
+/// flags, and the edges `a - b` between each chain's ends (cycles of degree-2 vertices alone are
+/// eliminated whole, adding none).
+fn chains(n: usize, xadj: &[usize], adj: &[usize]) -> (Vec<usize>, Vec<bool>, Vec<(usize, usize)>) {
     let deg = |v: usize| xadj[v + 1] - xadj[v];
     let nbrs = |v: usize| &adj[xadj[v]..xadj[v + 1]];
     let mut order = Vec::new();
     let mut eliminated = vec![false; n];
-    let mut extra = Vec::new();
+    let mut fill = Vec::new();
     for v in 0..n {
         if deg(v) != 2 || eliminated[v] {
             continue;
@@ -445,7 +465,6 @@ fn chains_then_metis(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usiz
         let a = cur;
         let (mut prev, mut cur) = (a, prev);
         if a == v {
-            // A cycle of degree-2 vertices alone: eliminate it all.
             (prev, cur) = (v, nbrs(v)[0]);
             order.push(v);
             eliminated[v] = true;
@@ -457,31 +476,63 @@ fn chains_then_metis(n: usize, xadj: &[usize], adj: &[usize]) -> Result<Vec<usiz
             (prev, cur) = (cur, next);
         }
         if a != v && a != cur {
-            extra.push((a, cur));
+            fill.push((a, cur));
         }
     }
-    if order.is_empty() {
-        return metis_nd(n, xadj, adj);
+    (order, eliminated, fill)
+}
+
+/// A greedy independent set of the vertices of degree at most `max_degree` (in vertex order),
+/// eliminated: the order, the eliminated flags, and the fill edges (each one's neighbours pairwise).
+fn independent_low_degree(
+    n: usize,
+    xadj: &[usize],
+    adj: &[usize],
+    max_degree: usize,
+) -> (Vec<usize>, Vec<bool>, Vec<(usize, usize)>) {
+    let mut order = Vec::new();
+    let mut eliminated = vec![false; n];
+    let mut blocked = vec![false; n];
+    let mut fill = Vec::new();
+    for v in 0..n {
+        let nbrs = &adj[xadj[v]..xadj[v + 1]];
+        if nbrs.len() > max_degree || blocked[v] {
+            continue;
+        }
+        order.push(v);
+        eliminated[v] = true;
+        for (k, &a) in nbrs.iter().enumerate() {
+            blocked[a] = true;
+            fill.extend(nbrs[k + 1..].iter().map(|&b| (a, b)));
+        }
     }
-    // The remaining graph, renumbered.
-    let kept: Vec<usize> = (0..n).filter(|&v| !eliminated[v]).collect();
-    let mut index = vec![usize::MAX; n];
+    (order, eliminated, fill)
+}
+
+/// The graph left by eliminating the flagged vertices of a CSR graph, with the `fill` edges among
+/// the others: its vertices (in order, as old indices) and its CSR arrays over their new indices.
+fn remaining_graph(
+    xadj: &[usize],
+    adj: &[usize],
+    eliminated: &[bool],
+    fill: &[(usize, usize)],
+) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
+    let kept: Vec<usize> = (0..eliminated.len()).filter(|&v| !eliminated[v]).collect();
+    let mut index = vec![usize::MAX; eliminated.len()];
     for (k, &v) in kept.iter().enumerate() {
         index[v] = k;
     }
-    let mut pairs: Vec<(usize, usize)> = extra.iter().map(|&(a, b)| (index[a], index[b])).collect();
+    let mut pairs: Vec<(usize, usize)> = fill.iter().map(|&(a, b)| (index[a], index[b])).collect();
     for &v in &kept {
         pairs.extend(
-            nbrs(v)
+            adj[xadj[v]..xadj[v + 1]]
                 .iter()
                 .filter(|&&w| w < v && !eliminated[w])
                 .map(|&w| (index[v], index[w])),
         );
     }
-    let (rx, ra) = block_graph(kept.len(), &pairs);
-    let rest = metis_nd(kept.len(), &rx, &ra)?;
-    order.extend(rest.iter().map(|&k| kept[k]));
-    Ok(order)
+    let (x, a) = block_graph(kept.len(), &pairs);
+    (kept, x, a)
 }
 
 /// The neighbour of a degree-2 vertex other than `prev` (either one if both are `prev`).
@@ -794,7 +845,7 @@ mod tests {
     }
 
     #[test]
-    fn chains_are_eliminated_first_and_the_order_solves() {
+    fn low_degree_vertices_are_eliminated_first_and_the_order_solves() {
         // A 12x12 grid (its corners have degree 2), a chain between two grid vertices, a chain
         // from a grid vertex back to itself, a dangling chain ending in a leaf, a separate cycle
         // of four and an isolated vertex.
@@ -835,14 +886,33 @@ mod tests {
         pairs.push((cycle + 3, cycle));
         n += 5;
         let (xadj, adj) = block_graph(n, &pairs);
-        let perm = chains_then_metis(n, &xadj, &adj).unwrap();
+        let deg = |v: usize| xadj[v + 1] - xadj[v];
+        // The chains are the degree-2 vertices (the corners, 5 + 3 + 3 chain vertices, the cycle);
+        // each joins its ends: the corners' neighbours, 13 - 100 and 70 - the leaf.
+        let (first, eliminated, fill) = chains(n, &xadj, &adj);
+        let deg2: Vec<usize> = (0..n).filter(|&v| deg(v) == 2).collect();
+        let mut sorted = first.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, deg2);
+        assert_eq!(deg2.len(), 4 + 5 + 3 + 3 + 4);
+        assert_eq!(fill.len(), 4 + 1 + 1);
+        assert!(fill.contains(&(13, 100)) || fill.contains(&(100, 13)));
+        // Then vertices of degree at most 3 in what remains, no two of them adjacent.
+        let (kept, x1, a1) = remaining_graph(&xadj, &adj, &eliminated, &fill);
+        assert_eq!(kept.len(), n - deg2.len());
+        let (second, _, _) = independent_low_degree(kept.len(), &x1, &a1, 3);
+        assert!(!second.is_empty());
+        for &v in &second {
+            let nbrs = &a1[x1[v]..x1[v + 1]];
+            assert!(nbrs.len() <= 3 && second.iter().all(|w| !nbrs.contains(w)));
+        }
+        let perm = low_degree_then_metis(n, &xadj, &adj).unwrap();
         let mut sorted = perm.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..n).collect::<Vec<_>>());
-        // The degree-2 vertices (the corners, 5 + 3 + 3 chain vertices, the cycle) come first.
-        let deg2 = (0..n).filter(|&v| xadj[v + 1] - xadj[v] == 2).count();
-        assert_eq!(deg2, 4 + 5 + 3 + 3 + 4);
-        assert!(perm[..deg2].iter().all(|&v| xadj[v + 1] - xadj[v] == 2));
+        assert_eq!(perm[..first.len()], first[..]);
+        let at_second: Vec<usize> = second.iter().map(|&v| kept[v]).collect();
+        assert_eq!(perm[first.len()..first.len() + second.len()], at_second[..]);
         // The order factors the graph's Laplacian plus the identity, and the solve is exact.
         let mut b = BlockPatternBuilder::<1>::new(n).ordering(Ordering::NestedDissection);
         let slots: Vec<_> = pairs
