@@ -6,9 +6,8 @@
 //!
 //! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree or METIS's nested
 //! dissection (`NodeND`, built from source by `metis-sys`, after the blocks of low degree are
-//! eliminated), either of the block graph (one node per
-//! block row, one edge per off-diagonal block), expanded to the scalar rows with each block's rows
-//! together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
+//! eliminated), either of the block graph (one node per block row, one edge per off-diagonal
+//! block), expanded to the scalar rows with each block's rows together. Ordering the block graph rather than the scalar pattern gives the same fill (city10000:
 //! 1,452,276 factor entries against 1,453,527) and takes 13 ms less of city10000's setup. Pose
 //! graphs are near-planar, where nested dissection's fill grows like `N log N` and its flops like
 //! `N^1.5`; measured on the constant-density city with 3x3 blocks
@@ -363,9 +362,9 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
 }
 
 /// The fill-reducing ordering of the block graph of `pairs` (`perm[k]` = the block eliminated k-th):
-/// nested dissection when `nd` ([`low_degree_then_metis`]), else faer's AMD. Remembered for the last block graph ordered
-/// in this process: the chordal initialization (2x2 blocks) and the solver (3x3 blocks) order the
-/// same graph of free vertices, and METIS takes 7 s of it at 10^6 poses.
+/// nested dissection when `nd` ([`low_degree_then_metis`]), else faer's AMD. Remembered for the
+/// last block graph ordered in this process: the chordal initialization and the solver (3x3
+/// blocks) order the same graph of free vertices, and METIS takes 5.9 s of it at 10^6 poses.
 fn cached_block_ordering(
     nblocks: usize,
     pairs: &[(usize, usize)],
