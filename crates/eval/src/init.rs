@@ -34,9 +34,12 @@ pub(crate) fn run(a: InitArgs) -> CmdResult {
     if a.method == InitMethod::File {
         g.declared_poses(&a.input.display().to_string())?;
     }
+    let progress = crate::progress::Progress::on_terminal(true);
+    progress.phase(format!("{} initialization", a.method.name()));
     let t = Instant::now();
     let poses = posegraph::initialize(&g, a.method, a.seed)?;
     let time_s = t.elapsed().as_secs_f64();
+    progress.done();
     posegraph::write_g2o(&g.with_poses(&poses), &a.output)?;
     println!(
         "{} initialization of {} ({} vertices) in {:.4} s -> {}",

@@ -11,6 +11,7 @@ mod generate;
 mod info;
 mod init;
 mod plots;
+mod progress;
 mod report;
 mod scaling;
 mod solve;

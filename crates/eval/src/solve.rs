@@ -2,6 +2,7 @@
 //! metrics.
 
 use crate::evaluate::metrics;
+use crate::progress::Progress;
 use crate::{CmdResult, ReadArgs, csv_num, read};
 use clap::Args;
 use posegraph::{InitMethod, PoseGraph};
@@ -193,9 +194,10 @@ fn add_truth_metrics(
     Ok(())
 }
 
-fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
+fn solve_sync(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let (poses, summary) = if a.solver == "sdp-exact" {
         let r = sesync::sdp::solve_sdp(g)?;
+        progress.done();
         println!(
             "{}: exact SDP (clarabel): status {}, value {:.10e}, rounded cost {:.10e}, eigenvalues of Z: {:.3e} {:.3e} {:.3e}, {:.3} s",
             a.input.display(),
@@ -230,6 +232,7 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
         } else {
             sesync::solve(g, form, &s)?
         };
+        progress.done();
         if a.verbose {
             for (rank, h) in &r.histories {
                 println!("rank {rank}:");
@@ -300,7 +303,7 @@ fn solve_sync(a: &SolveArgs, g: &PoseGraph) -> Solved {
 
 /// The Cayley-map SDP (Sec. 4 of the second paper, planar): certified global minimum of the Cayley
 /// objective with the file's information matrices, anchored at the initialization's anchor pose.
-fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> Solved {
+fn solve_cayley(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     if g.num_vertices() > CAYLEY_MAX_POSES {
         return Err(format!(
             "{}: {} poses; cayley-sdp is practical up to ~100-150 poses (results/cayley_timing.csv) and refuses more than {CAYLEY_MAX_POSES}: use --solver pudq-rtr",
@@ -318,6 +321,7 @@ fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> Solved {
         ..Default::default()
     };
     let r = cg.sdp_solve(cayley::pose::Redundant::ALL, &opts)?;
+    progress.done();
     let time_s = t.elapsed().as_secs_f64();
     let p = &r.polished;
     println!(
@@ -351,7 +355,7 @@ fn solve_cayley(a: &SolveArgs, g: &PoseGraph) -> Solved {
     Ok((p.solution.poses.clone(), summary))
 }
 
-fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
+fn solve_lm(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let t = Instant::now();
     let init = posegraph::initialize(g, a.init, a.seed)?;
     let init_s = t.elapsed().as_secs_f64();
@@ -365,10 +369,12 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph) -> Solved {
         linear_solver: a.lm_linear_solver,
         ..Default::default()
     };
+    progress.phase("lm-se2: starting");
     let mut printer = print_iteration;
-    let mut silent = rtr::Silent;
-    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let mut shown = progress.iterations("lm-se2");
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
     let r = lm::solve(g, &init, &s, observer)?;
+    progress.done();
     let p = &r.profile;
     println!(
         "{}: {} init {:.4} s; lm-se2 ({} information, {}, {}): {} iterations, {} factorizations{}, cost {:.10e}, |grad| {:.3e}, {:.4} s (symbolic {:.4}, linearize {:.4}, factor {:.4}, solve {:.4}, evaluate {:.4}), stop: {}",
@@ -427,12 +433,19 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
         // An edge-only file holds no poses: say so naming the file, before any solver starts.
         g.declared_poses(&a.input.display().to_string())?;
     }
+    // After reading, so that the reader's warnings are not drawn over; `--verbose` prints its own.
+    let progress = Progress::on_terminal(!a.verbose);
+    progress.phase(match a.solver.as_str() {
+        s if s.starts_with("external:") => format!("{s}: running"),
+        "pudq-rtr" | "lm-se2" => format!("{}: {} initialization", a.solver, a.init.name()),
+        s => format!("{s}: solving"),
+    });
     let (poses, mut summary) = match a.solver.as_str() {
-        s if s.starts_with("external:") => solve_external(&a, &g)?,
-        "lm-se2" => solve_lm(&a, &g)?,
-        "cayley-sdp" => solve_cayley(&a, &g)?,
-        "pudq-rtr" => solve_pudq(&a, &g)?,
-        _ => solve_sync(&a, &g)?,
+        s if s.starts_with("external:") => solve_external(&a, &g, &progress)?,
+        "lm-se2" => solve_lm(&a, &g, &progress)?,
+        "cayley-sdp" => solve_cayley(&a, &g, &progress)?,
+        "pudq-rtr" => solve_pudq(&a, &g, &progress)?,
+        _ => solve_sync(&a, &g, &progress)?,
     };
     let cost_finite = summary["cost"].as_f64().is_some_and(f64::is_finite);
     let poses_finite = poses.iter().all(|p| p.is_finite());
@@ -465,7 +478,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
 
 /// An external solver from the registry (`crate::external`): whole-process time, its own reported
 /// numbers when it prints a JSON line.
-fn solve_external(a: &SolveArgs, g: &PoseGraph) -> Solved {
+fn solve_external(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let name = a.solver.trim_start_matches("external:");
     let registry = crate::external::load(a.solvers_file.as_deref())?;
     let r = crate::external::run(
@@ -477,6 +490,7 @@ fn solve_external(a: &SolveArgs, g: &PoseGraph) -> Solved {
         a.time_limit,
         a.skip_setup,
     )?;
+    progress.done();
     let rep = r.reported.clone().unwrap_or(serde_json::Value::Null);
     let cost = pudq_pgo::objective(g, &r.poses, InformationModel::Se2)?;
     println!(
@@ -507,7 +521,7 @@ fn solve_external(a: &SolveArgs, g: &PoseGraph) -> Solved {
 }
 
 /// PUDQ-RTR (Algorithm 1).
-fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
+fn solve_pudq(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let information = match a.information {
         lm::Weights::Se2 => InformationModel::Se2,
         lm::Weights::Euclidean => InformationModel::Euclidean,
@@ -533,10 +547,12 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph) -> Solved {
         scale_reference: scale_reference(a.init),
         ..Default::default()
     };
+    progress.phase("pudq-rtr: setup");
     let mut printer = print_iteration;
-    let mut silent = rtr::Silent;
-    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut silent };
+    let mut shown = progress.iterations("pudq-rtr");
+    let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
     let result = pudq_pgo::solve(g, &init, &settings, observer)?;
+    progress.done();
     let r = &result.report;
     if let Some(trace) = &a.trace {
         write_trace(trace, &r.history).map_err(|e| format!("{}: {e}", trace.display()))?;

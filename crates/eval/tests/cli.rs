@@ -1394,3 +1394,23 @@ fn verbose_solves_print_each_iteration() {
         stderr(&out)
     );
 }
+
+#[test]
+fn a_captured_run_draws_no_progress_line() {
+    // The progress line is for terminals: with stderr captured (a script, a sweep), the solvers
+    // and the initialization write nothing there on a clean input.
+    for solver in ["pudq-rtr", "lm-se2", "sesync"] {
+        let out = pgo(&["solve", "--solver", solver, "--input", &data("Grid1000_1")]);
+        summary(&out);
+        assert_eq!(stderr(&out), "", "{solver}");
+    }
+    let out = pgo(&[
+        "init",
+        "--input",
+        &data("Grid1000_1"),
+        "--output",
+        tmp("progress-init.g2o").to_str().unwrap(),
+    ]);
+    summary(&out);
+    assert_eq!(stderr(&out), "");
+}
