@@ -321,8 +321,8 @@ fn solve_cayley(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
         ..Default::default()
     };
     let r = cg.sdp_solve(cayley::pose::Redundant::ALL, &opts)?;
-    progress.done();
     let time_s = t.elapsed().as_secs_f64();
+    progress.done();
     let p = &r.polished;
     println!(
         "{}: Cayley SDP (clarabel): status {}, log SVR {:.2}, SDP value {:.10e}, polished cost {:.10e}, gap {:.2e}, {}; lifted side {}, {} constraints; {:.3} s (init {:.3}, SDP {:.3}, polish {:.3})",
@@ -369,7 +369,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
         linear_solver: a.lm_linear_solver,
         ..Default::default()
     };
-    progress.phase("lm-se2: starting");
+    progress.phase("lm-se2: setup");
     let mut printer = print_iteration;
     let mut shown = progress.iterations("lm-se2");
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
