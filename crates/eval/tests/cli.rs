@@ -1414,3 +1414,57 @@ fn a_captured_run_draws_no_progress_line() {
     summary(&out);
     assert_eq!(stderr(&out), "");
 }
+
+#[cfg(target_os = "linux")]
+#[test]
+fn on_a_terminal_the_progress_line_is_drawn_and_the_output_is_unchanged() {
+    use std::io::Read;
+    use std::os::fd::{FromRawFd, OwnedFd};
+    // stderr on the slave side of a pseudo-terminal: the child sees a terminal there.
+    let (mut master, mut slave) = (0, 0);
+    // SAFETY: openpty writes two new file descriptors into the given integers; the name, the
+    // termios and the window size may be null.
+    let rc = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both descriptors were just opened and are owned here alone.
+    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    let child = Command::new(env!("CARGO_BIN_EXE_pgo"))
+        .args(["solve", "--input", &data("M3500_1")])
+        .env("TERM", "xterm")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::from(slave))
+        .spawn()
+        .unwrap();
+    // The temporary command, and with it this process's copy of the slave, is gone: the reader
+    // sees the end (EIO) once the child exits.
+    let mut terminal = std::fs::File::from(master);
+    let reader = std::thread::spawn(move || {
+        let (mut seen, mut chunk) = (Vec::new(), [0u8; 4096]);
+        while let Ok(n) = terminal.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            seen.extend_from_slice(&chunk[..n]);
+        }
+        String::from_utf8_lossy(&seen).into_owned()
+    });
+    let out = child.wait_with_output().unwrap();
+    let drawn = reader.join().unwrap();
+    assert!(drawn.contains("pudq-rtr: "), "terminal showed: {drawn:?}");
+    // Cleared at the end: the last thing on the terminal is the erase of the line.
+    assert!(
+        drawn.trim_end_matches(['\r', '\n']).ends_with("\x1b[2K"),
+        "{drawn:?}"
+    );
+    let j = summary(&out);
+    assert_eq!(j["status"], "ok");
+    assert_eq!(j["solver"], "pudq-rtr");
+}
