@@ -168,8 +168,9 @@ fn rot(theta: f64) -> Matrix2<f64> {
 /// Translations: with the rotations fixed, `sum (t_j - t_i - R_i t_ij)^T W_ij (t_j - t_i - R_i t_ij)`
 /// with `W_ij = R_i Omega_tt R_i^T`, `Omega_tt` the 2x2 translational block of the information, is
 /// solved by sparse Cholesky with the anchor's translation fixed. From [`ND_MIN_BLOCKS`] free
-/// vertices the weights are isotropic, `W_ij = tau_ij I` with `tau_ij = tr(Omega_tt) / 2` (SE-Sync's
-/// choice for its translations): the system is then a weighted graph Laplacian on the rotation
+/// vertices the weights are isotropic, `W_ij = tau_ij I` with `tau_ij = tr(Omega_tt) / 2`, the mean
+/// of `Omega_tt`'s eigenvalues (SE-Sync's [`crate::isotropic_weights`] takes their harmonic mean,
+/// `2 / tr(Omega_tt^-1)`): the system is then a weighted graph Laplacian on the rotation
 /// stage's scalar pattern and ordering, one real factorization for both coordinates, instead of a
 /// 2x2-block system with its own symbolic analysis. Measured on the 10^6-pose city: the
 /// initialization 22.5 -> 15.3 s (the whole PUDQ-RTR process 104.2 -> 97.5 s), and PUDQ-RTR from
