@@ -43,11 +43,13 @@ impl Default for Pudq {
 
 impl Pudq {
     /// The identity `1 = [1, 0, 0, 0]`.
+    #[inline]
     pub fn identity() -> Self {
         Pudq(Vector4::new(1.0, 0.0, 0.0, 0.0))
     }
 
     /// Builds from raw components (not normalized).
+    #[inline]
     pub fn new(x0: f64, x1: f64, x2: f64, x3: f64) -> Self {
         Pudq(Vector4::new(x0, x1, x2, x3))
     }
@@ -77,6 +79,7 @@ impl Pudq {
     }
 
     /// Left composition matrix `Q_L(x)`: `x (+) y = Q_L(x) y` (eq. 36).
+    #[inline]
     pub fn q_left(&self) -> Matrix4<f64> {
         let [x0, x1, x2, x3] = [self.0[0], self.0[1], self.0[2], self.0[3]];
         Matrix4::new(
@@ -88,6 +91,7 @@ impl Pudq {
     }
 
     /// Right composition matrix `Q_R(y)`: `x (+) y = Q_R(y) x` (eq. 36).
+    #[inline]
     pub fn q_right(&self) -> Matrix4<f64> {
         let [y0, y1, y2, y3] = [self.0[0], self.0[1], self.0[2], self.0[3]];
         Matrix4::new(
@@ -99,16 +103,19 @@ impl Pudq {
     }
 
     /// Composition `self (+) other` (eq. 35).
+    #[inline]
     pub fn compose(&self, other: &Pudq) -> Pudq {
         Pudq(self.q_left() * other.0)
     }
 
     /// Inverse `[x0, -x1, -x2, -x3]`.
+    #[inline]
     pub fn inverse(&self) -> Pudq {
         Pudq::new(self.0[0], -self.0[1], -self.0[2], -self.0[3])
     }
 
     /// Half-angle `phi(x) = wrap(atan2(x1, x0))` in `(-pi/2, pi/2]` (eqs. 58-59).
+    #[inline]
     pub fn half_angle(&self) -> f64 {
         half_angle_wrap(self.0[1].atan2(self.0[0]))
     }
@@ -117,12 +124,14 @@ impl Pudq {
     ///
     /// Continuous on `M` (Lemma 1). It inverts [`Pudq::exp`] on the half `x0 >= 0` of the double cover;
     /// on the other half `Log_1(-x) = -Log_1(x)`, so norms and quadratic costs are functions of the pose.
+    #[inline]
     pub fn log(&self) -> Vector3<f64> {
         let g = inv_sinc(self.half_angle());
         Vector3::new(g * self.0[1], g * self.0[2], g * self.0[3])
     }
 
     /// Exponential at the identity, `Exp_1(v) = [cos v1, sinc(v1) v]` (eq. 60).
+    #[inline]
     pub fn exp(v: &Vector3<f64>) -> Pudq {
         let s = sinc(v[0]);
         Pudq::new(v[0].cos(), s * v[0], s * v[1], s * v[2])
@@ -137,6 +146,7 @@ impl Pudq {
 
     /// [`Pudq::log`] and [`Pudq::log_jacobian`] together, sharing the half-angle (one `atan2`);
     /// the same numbers as the two calls.
+    #[inline]
     pub fn log_with_jacobian(&self) -> (Vector3<f64>, Matrix3x4<f64>) {
         let [x0, x1, x2, x3] = [self.0[0], self.0[1], self.0[2], self.0[3]];
         let phi = self.half_angle();
@@ -156,6 +166,7 @@ impl Pudq {
 
     /// `m E_x` for a 3x4 `m`, using the structure of [`Pudq::tangent_basis`] (the same numbers as
     /// the dense product: only its zero terms are skipped).
+    #[inline]
     pub fn mul_tangent_basis(&self, m: &Matrix3x4<f64>) -> Matrix3<f64> {
         let (c0, c1) = (m.column(0), m.column(1));
         let first = c0 * (-self.0[1]) + c1 * self.0[0];
@@ -173,6 +184,7 @@ impl Pudq {
     /// Orthonormal basis `E_x` of `T_x M` (columns): `[-x1, x0, 0, 0]`, `e_2`, `e_3`.
     ///
     /// `E_x^T E_x = I_3` and `E_x E_x^T = P_x` for `x` on `M`.
+    #[inline]
     pub fn tangent_basis(&self) -> Matrix4x3<f64> {
         let mut e = Matrix4x3::zeros();
         e[(0, 0)] = -self.0[1];
@@ -183,12 +195,14 @@ impl Pudq {
     }
 
     /// Pointwise logarithm `Log_x(y) = x (+) [0, Log_1(x^-1 (+) y)]` (eq. 61), an ambient tangent vector.
+    #[inline]
     pub fn log_at(&self, y: &Pudq) -> Vector4<f64> {
         let v = self.inverse().compose(y).log();
         self.q_left() * Vector4::new(0.0, v[0], v[1], v[2])
     }
 
     /// Pointwise exponential `Exp_x(v) = x (+) Exp_1((x^-1 (+) v)_{1:3})` (eq. 62), `v` in `T_x M`.
+    #[inline]
     pub fn exp_at(&self, v: &Vector4<f64>) -> Pudq {
         let w = self.inverse().q_left() * v;
         self.compose(&Pudq::exp(&Vector3::new(w[1], w[2], w[3])))
@@ -196,11 +210,13 @@ impl Pudq {
 
     /// Retraction of a tangent vector given in the basis [`Pudq::tangent_basis`]: `Exp_x(E_x xi)`,
     /// with the real part renormalized to keep rounding from drifting off `M`.
+    #[inline]
     pub fn retract(&self, xi: &Vector3<f64>) -> Pudq {
         self.exp_at(&(self.tangent_basis() * xi)).normalized()
     }
 
     /// Rescales the real part to unit norm (the dual part is free).
+    #[inline]
     pub fn normalized(&self) -> Pudq {
         let n = (self.0[0] * self.0[0] + self.0[1] * self.0[1]).sqrt();
         if n > 0.0 && n.is_finite() {
@@ -217,6 +233,7 @@ impl Pudq {
 }
 
 /// The half-angle wrap of eq. 59: maps `alpha in (-pi, pi]` to `(-pi/2, pi/2]`.
+#[inline]
 fn half_angle_wrap(alpha: f64) -> f64 {
     use std::f64::consts::FRAC_PI_2;
     if alpha <= -FRAC_PI_2 {

@@ -16,56 +16,66 @@ pub struct Pose2 {
 
 impl Pose2 {
     /// Builds a pose.
+    #[inline]
     pub fn new(x: f64, y: f64, theta: f64) -> Self {
         Pose2 { x, y, theta }
     }
 
     /// The identity pose.
+    #[inline]
     pub fn identity() -> Self {
         Pose2::default()
     }
 
     /// Translation as a vector.
+    #[inline]
     pub fn translation(&self) -> Vector2<f64> {
         Vector2::new(self.x, self.y)
     }
 
     /// Rotation matrix `R(theta)`.
+    #[inline]
     pub fn rotation(&self) -> Matrix2<f64> {
         let (s, c) = self.theta.sin_cos();
         Matrix2::new(c, -s, s, c)
     }
 
     /// Homogeneous matrix (eq. 82).
+    #[inline]
     pub fn to_matrix(&self) -> Matrix3<f64> {
         let (s, c) = self.theta.sin_cos();
         Matrix3::new(c, -s, self.x, s, c, self.y, 0.0, 0.0, 1.0)
     }
 
     /// From a homogeneous matrix (eq. 83).
+    #[inline]
     pub fn from_matrix(t: &Matrix3<f64>) -> Self {
         Pose2::new(t[(0, 2)], t[(1, 2)], t[(1, 0)].atan2(t[(0, 0)]))
     }
 
     /// `self * other` in SE(2), heading wrapped to `(-pi, pi]`.
+    #[inline]
     pub fn compose(&self, other: &Pose2) -> Pose2 {
         let t = self.translation() + self.rotation() * other.translation();
         Pose2::new(t[0], t[1], wrap_angle(self.theta + other.theta))
     }
 
     /// The inverse pose.
+    #[inline]
     pub fn inverse(&self) -> Pose2 {
         let t = -(self.rotation().transpose() * self.translation());
         Pose2::new(t[0], t[1], wrap_angle(-self.theta))
     }
 
     /// `self^-1 * other`: `other` seen from `self`.
+    #[inline]
     pub fn between(&self, other: &Pose2) -> Pose2 {
         let t = self.rotation().transpose() * (other.translation() - self.translation());
         Pose2::new(t[0], t[1], wrap_angle(other.theta - self.theta))
     }
 
     /// SE(2) logarithm `(rho_x, rho_y, theta)`, with `theta` wrapped to `(-pi, pi]`.
+    #[inline]
     pub fn log(&self) -> Vector3<f64> {
         let th = wrap_angle(self.theta);
         // V(theta)^-1 t with V = [[a, -b], [b, a]], a = sin(th)/th, b = (1 - cos th)/th.
@@ -77,6 +87,7 @@ impl Pose2 {
     }
 
     /// SE(2) exponential of `(rho_x, rho_y, theta)`.
+    #[inline]
     pub fn exp(v: &Vector3<f64>) -> Pose2 {
         let (a, b) = v_coefficients(v[2]);
         let t = Matrix2::new(a, -b, b, a) * Vector2::new(v[0], v[1]);
@@ -84,6 +95,7 @@ impl Pose2 {
     }
 
     /// `true` when all components are finite.
+    #[inline]
     pub fn is_finite(&self) -> bool {
         self.x.is_finite() && self.y.is_finite() && self.theta.is_finite()
     }

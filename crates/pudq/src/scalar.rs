@@ -1,6 +1,7 @@
 //! Scalar helpers with the singularities guarded (sinc near 0, angle wrap at pi).
 
 /// `sin(x) / x`, exact Taylor series near 0.
+#[inline]
 pub fn sinc(x: f64) -> f64 {
     if x.abs() < 1e-4 {
         let x2 = x * x;
@@ -11,6 +12,7 @@ pub fn sinc(x: f64) -> f64 {
 }
 
 /// `x / sin(x)` (the `1 / gamma` of eq. 56) for `|x| <= pi/2`, Taylor series near 0.
+#[inline]
 pub fn inv_sinc(x: f64) -> f64 {
     if x.abs() < 1e-4 {
         let x2 = x * x;
@@ -21,6 +23,7 @@ pub fn inv_sinc(x: f64) -> f64 {
 }
 
 /// Derivative of [`inv_sinc`]: `(sin x - x cos x) / sin^2 x`, Taylor series near 0.
+#[inline]
 pub fn inv_sinc_derivative(x: f64) -> f64 {
     if x.abs() < 2e-2 {
         let x2 = x * x;
@@ -36,6 +39,7 @@ pub fn inv_sinc_derivative(x: f64) -> f64 {
 /// Within a few turns `rem_euclid` by the double `2 pi` is exact up to that constant's rounding
 /// (2.4e-16 per turn); beyond, that error grows with the number of turns (4e-5 rad at 1e12 rad), so
 /// large angles are reduced through `atan2(sin a, cos a)`, whose argument reduction is exact.
+#[inline]
 pub fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::PI;
     if a > -PI && a <= PI {

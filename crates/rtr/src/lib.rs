@@ -436,6 +436,7 @@ pub struct CompensatedSum {
 impl CompensatedSum {
     /// Adds a term.
     #[inline]
+    #[inline]
     pub fn add(&mut self, x: f64) {
         let t = self.sum + x;
         if self.sum.abs() >= x.abs() {
@@ -447,6 +448,7 @@ impl CompensatedSum {
     }
 
     /// The sum.
+    #[inline]
     pub fn value(&self) -> f64 {
         self.sum + self.c
     }
