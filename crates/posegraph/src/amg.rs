@@ -214,6 +214,7 @@ impl<const B: usize> Bsr<B> {
         self.col.len()
     }
 
+    #[inline(always)]
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, &Block<B>)> {
         let r = self.ptr[i]..self.ptr[i + 1];
         self.col[r.clone()].iter().copied().zip(&self.val[r])
