@@ -168,10 +168,10 @@ pub struct PudqPgo {
     free: Vec<Option<usize>>,
     num_free: usize,
     preconditioner: Preconditioner,
-    // Linearization at the last point.
-    jac_i: Vec<Matrix3<f64>>,
-    jac_j: Vec<Matrix3<f64>>,
-    residual: Vec<Vector3<f64>>,
+    /// The linearization at the current point.
+    lin: Linearization,
+    /// The linearization at the last trial point ([`rtr::Problem::trial`]); empty until then.
+    trial: Linearization,
     pattern: Option<BlockPattern<3>>,
     edge_slots: Vec<Option<(usize, bool)>>,
     values: Option<BlockValues<3>>,
@@ -186,13 +186,20 @@ pub struct PudqPgo {
     settled: bool,
     /// Whether the factor is of the current point's Gauss-Newton matrix.
     factor_current: bool,
-    /// Near-null space (global rigid motions in each tangent basis) at the last point, for AMG.
-    rigid: Vec<Matrix3<f64>>,
     amg: Option<Amg<3>>,
     /// Settings of the multigrid hierarchy.
     pub amg_settings: AmgSettings,
     /// The fine AMG matrix with its slots (diagonal per free vertex; `(i, j)`, `(j, i)` per edge).
     amg_matrix: Option<AmgMatrix>,
+}
+
+/// What the model at one point keeps: the tangent-basis Jacobians of every edge and, for the
+/// multigrid, the near-null space (the global rigid motions in each free vertex's tangent basis).
+#[derive(Default)]
+struct Linearization {
+    jac_i: Vec<Matrix3<f64>>,
+    jac_j: Vec<Matrix3<f64>>,
+    rigid: Vec<Matrix3<f64>>,
 }
 
 /// Where a block of [`PudqPgo::gauss_newton_blocks`] goes: the diagonal of a free vertex, or the
@@ -273,9 +280,8 @@ impl PudqPgo {
             num_free: n - 1,
             free,
             preconditioner,
-            jac_i: vec![Matrix3::zeros(); m],
-            jac_j: vec![Matrix3::zeros(); m],
-            residual: vec![Vector3::zeros(); m],
+            lin: Linearization::default(),
+            trial: Linearization::default(),
             pattern,
             edge_slots,
             values,
@@ -285,7 +291,6 @@ impl PudqPgo {
             factorizations: 0,
             settled: false,
             factor_current: false,
-            rigid: Vec::new(),
             amg: None,
             amg_settings: AmgSettings::default(),
             amg_matrix: None,
@@ -364,6 +369,38 @@ impl PudqPgo {
     fn tangent_index(&self, v: usize) -> Option<usize> {
         self.free[v].map(|f| 3 * f)
     }
+
+    /// The cost at `x` (the same sum as [`rtr::Problem::cost`], bit for bit), its gradient into
+    /// `grad`, and the Jacobians (and rigid motions) into `lin`, reusing its allocations.
+    fn linearize_into(&self, x: &[Pudq], grad: &mut [f64], lin: &mut Linearization) -> f64 {
+        grad.iter_mut().for_each(|g| *g = 0.0);
+        let m = self.edges.len();
+        lin.jac_i.resize(m, Matrix3::zeros());
+        lin.jac_j.resize(m, Matrix3::zeros());
+        let mut f = rtr::CompensatedSum::default();
+        for (k, e) in self.edges.iter().enumerate() {
+            let (r, ja, jb) = Self::edge_linearization(e, x);
+            let w = e.omega * r;
+            f.add(0.5 * r.dot(&w));
+            // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
+            add3(grad, self.tangent_index(e.i), &(ja.transpose() * w));
+            add3(grad, self.tangent_index(e.j), &(jb.transpose() * w));
+            lin.jac_i[k] = ja;
+            lin.jac_j[k] = jb;
+        }
+        lin.rigid.clear();
+        if self.preconditioner == Preconditioner::Amg {
+            // d/de (Exp_1(e) (+) x_v) = Q_R(x_v) E_1: the global left action leaves every residual
+            // unchanged, so these are the Gauss-Newton matrix's null vectors (up to the anchor).
+            let e1 = Pudq::identity().tangent_basis();
+            lin.rigid.extend(
+                (0..self.free.len())
+                    .filter(|&v| self.free[v].is_some())
+                    .map(|v| x[v].tangent_basis().transpose() * x[v].q_right() * e1),
+            );
+        }
+        f.value()
+    }
 }
 
 fn add3(out: &mut [f64], at: Option<usize>, v: &Vector3<f64>) {
@@ -400,30 +437,23 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn linearize(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> f64 {
-        grad.iter_mut().for_each(|g| *g = 0.0);
-        let mut f = rtr::CompensatedSum::default();
-        for (k, e) in self.edges.iter().enumerate() {
-            let (r, ja, jb) = Self::edge_linearization(e, x);
-            let w = e.omega * r;
-            f.add(0.5 * r.dot(&w));
-            // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
-            add3(grad, self.tangent_index(e.i), &(ja.transpose() * w));
-            add3(grad, self.tangent_index(e.j), &(jb.transpose() * w));
-            self.residual[k] = r;
-            self.jac_i[k] = ja;
-            self.jac_j[k] = jb;
-        }
+        let mut lin = std::mem::take(&mut self.lin);
+        let f = self.linearize_into(x, grad, &mut lin);
+        self.lin = lin;
         self.factor_current = false;
-        if self.preconditioner == Preconditioner::Amg {
-            // d/de (Exp_1(e) (+) x_v) = Q_R(x_v) E_1: the global left action leaves every residual
-            // unchanged, so these are the Gauss-Newton matrix's null vectors (up to the anchor).
-            let e1 = Pudq::identity().tangent_basis();
-            self.rigid = (0..self.free.len())
-                .filter(|&v| self.free[v].is_some())
-                .map(|v| x[v].tangent_basis().transpose() * x[v].q_right() * e1)
-                .collect();
-        }
-        f.value()
+        f
+    }
+
+    fn trial(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> (f64, bool) {
+        let mut lin = std::mem::take(&mut self.trial);
+        let f = self.linearize_into(x, grad, &mut lin);
+        self.trial = lin;
+        (f, true)
+    }
+
+    fn accept_trial(&mut self) {
+        std::mem::swap(&mut self.lin, &mut self.trial);
+        self.factor_current = false;
     }
 
     fn subproblem_solved(&mut self, stop: rtr::TcgStop, inner: usize) {
@@ -454,10 +484,11 @@ impl rtr::Problem for PudqPgo {
         out.iter_mut().for_each(|o| *o = 0.0);
         for (k, e) in self.edges.iter().enumerate() {
             let (ti, tj) = (self.tangent_index(e.i), self.tangent_index(e.j));
-            let u = self.jac_i[k] * get3(v, ti) + self.jac_j[k] * get3(v, tj);
+            let (ja, jb) = (&self.lin.jac_i[k], &self.lin.jac_j[k]);
+            let u = ja * get3(v, ti) + jb * get3(v, tj);
             let w = e.omega * u;
-            add3(out, ti, &(self.jac_i[k].transpose() * w));
-            add3(out, tj, &(self.jac_j[k].transpose() * w));
+            add3(out, ti, &(ja.transpose() * w));
+            add3(out, tj, &(jb.transpose() * w));
         }
     }
 
@@ -520,7 +551,7 @@ impl PudqPgo {
     /// two free vertices.
     fn gauss_newton_blocks(&self, mut add: impl FnMut(GaussNewtonBlock, &Matrix3<f64>)) {
         for (k, e) in self.edges.iter().enumerate() {
-            let (ja, jb) = (&self.jac_i[k], &self.jac_j[k]);
+            let (ja, jb) = (&self.lin.jac_i[k], &self.lin.jac_j[k]);
             let oa = e.omega * ja;
             let ob = e.omega * jb;
             let (fi, fj) = (self.free[e.i], self.free[e.j]);
@@ -561,7 +592,7 @@ impl PudqPgo {
             }
         });
         self.factorizations += 1;
-        let rigid = std::mem::take(&mut self.rigid);
+        let rigid = std::mem::take(&mut self.lin.rigid);
         let built = match self.amg.take() {
             // The matrix moves into the hierarchy and its predecessor comes back as the buffer.
             Some(mut h) => h.rebuild(std::mem::take(&mut m.a), rigid).map(|old| {

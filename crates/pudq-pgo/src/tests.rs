@@ -266,10 +266,10 @@ fn rigid_motions_leave_every_residual_unchanged() {
     let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let mut grad = vec![0.0; p.tangent_len()];
     p.linearize(&x, &mut grad);
-    assert_eq!(p.rigid.len(), p.num_free);
+    assert_eq!(p.lin.rigid.len(), p.num_free);
     for (k, e) in p.edges.iter().enumerate() {
         if let (Some(a), Some(b)) = (p.free[e.i], p.free[e.j]) {
-            let u = p.jac_i[k] * p.rigid[a] + p.jac_j[k] * p.rigid[b];
+            let u = p.lin.jac_i[k] * p.lin.rigid[a] + p.lin.jac_j[k] * p.lin.rigid[b];
             assert!(u.abs().max() < 1e-12, "edge {k}: {u}");
         }
     }
@@ -292,7 +292,7 @@ fn rigid_motions_leave_every_residual_unchanged() {
             let f = p.free[vtx].unwrap();
             let d = xv.tangent_basis().transpose() * (moved[vtx].0 - xv.0) / h;
             assert!(
-                (d - p.rigid[f].column(c)).abs().max() < 1e-5,
+                (d - p.lin.rigid[f].column(c)).abs().max() < 1e-5,
                 "vertex {vtx}"
             );
         }
@@ -383,5 +383,42 @@ fn the_bandwidth_order_is_the_same_problem_renumbered() {
             (a.x - b.x).abs() + (a.y - b.y).abs() < 1e-8,
             "{a:?} vs {b:?}"
         );
+    }
+}
+
+#[test]
+fn a_trial_point_is_linearized_aside_and_made_current_on_acceptance() {
+    // The solver takes the cost of a trial point from `trial` and, on acceptance, its model from
+    // `accept_trial` instead of `linearize`: the cost must be `cost`'s bit for bit (rho and the
+    // iterates depend on it), the model at the current point must survive a trial, and an accepted
+    // trial must leave exactly the model `linearize` builds there.
+    let (g, init) = random_graph(40, 30, 11);
+    let mut rng = StdRng::seed_from_u64(5);
+    for pre in [Preconditioner::Amg, Preconditioner::Cholesky] {
+        let mut p = PudqPgo::new(&g, InformationModel::Se2, pre).unwrap();
+        let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+        let y = p.retract(&x, &random_tangent(p.tangent_len(), &mut rng));
+        let v = random_tangent(p.tangent_len(), &mut rng);
+        let n = p.tangent_len();
+        let (mut gx, mut gy, mut gt) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let (mut hx, mut hy, mut h) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let fy = p.linearize(&y, &mut gy);
+        p.hess_vec(&v, &mut hy);
+        let rigid_y = p.lin.rigid.clone();
+        let fx = p.linearize(&x, &mut gx);
+        p.hess_vec(&v, &mut hx);
+        assert_eq!(fx.to_bits(), p.cost(&x).to_bits());
+        assert_eq!(fy.to_bits(), p.cost(&y).to_bits());
+        let (ft, speculative) = p.trial(&y, &mut gt);
+        assert!(speculative);
+        assert_eq!(ft.to_bits(), fy.to_bits());
+        assert_eq!(gt, gy);
+        p.hess_vec(&v, &mut h);
+        assert_eq!(h, hx, "a trial changed the model at the current point");
+        p.accept_trial();
+        p.hess_vec(&v, &mut h);
+        assert_eq!(h, hy, "the accepted trial's model is not linearize's");
+        assert_eq!(p.lin.rigid, rigid_y);
+        assert!(!p.factor_current);
     }
 }

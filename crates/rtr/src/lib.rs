@@ -35,6 +35,20 @@ pub trait Problem {
     /// [`Problem::hess_vec`] and [`Problem::precondition`] need at `x` (Jacobians, factorizations).
     fn linearize(&mut self, x: &Self::Point, grad: &mut [f64]) -> f64;
 
+    /// Evaluates `f` at a trial point `x` (the retracted tCG step). A problem may linearize there as
+    /// well, writing the gradient into `grad` but keeping the model at the current point, and
+    /// return `true`: [`Problem::accept_trial`] then makes that linearization current, so an
+    /// accepted step costs one pass over the data instead of two. The cost must be what
+    /// [`Problem::cost`] returns, bit for bit. Default: [`Problem::cost`] alone (`false`).
+    fn trial(&mut self, x: &Self::Point, grad: &mut [f64]) -> (f64, bool) {
+        let _ = grad;
+        (self.cost(x), false)
+    }
+
+    /// Makes the linearization of the last [`Problem::trial`] (one that returned `true`) current,
+    /// as [`Problem::linearize`] at that point would. Default: nothing.
+    fn accept_trial(&mut self) {}
+
     /// Called once per linearized point, just before its first trust-region subproblem (so never after
     /// the point that meets the stopping test): build what only the model needs, e.g. a preconditioner
     /// factorization. Default: nothing.
@@ -436,7 +450,6 @@ pub struct CompensatedSum {
 impl CompensatedSum {
     /// Adds a term.
     #[inline]
-    #[inline]
     pub fn add(&mut self, x: f64) {
         let t = self.sum + x;
         if self.sum.abs() >= x.abs() {
@@ -663,7 +676,8 @@ pub fn solve<P: Problem>(
         problem.subproblem_solved(tcg_stop, inner);
         total_inner += inner;
         let x_prop = problem.retract(&x, &tcg.eta);
-        let f_prop = problem.cost(&x_prop);
+        // With `speculative`, `grad_trial` holds the gradient at x_prop and the model at x is kept.
+        let (f_prop, speculative) = problem.trial(&x_prop, &mut grad_trial);
         // eq. 16, with a rounding guard on both terms (see `Settings::rho_regularization`).
         let reg = rounding_level(f, settings.rho_regularization);
         let model_decrease = -dot(&grad, &tcg.eta) - 0.5 * dot(&tcg.eta, &tcg.heta);
@@ -682,13 +696,17 @@ pub fn solve<P: Problem>(
         // The cost and gradient at x_prop when the gradient accepted it (already linearized there).
         let mut by_gradient = None;
         let (accepted, shrink, grow) = if in_band {
-            let f_trial = problem.linearize(&x_prop, &mut grad_trial);
+            let f_trial = if speculative {
+                f_prop
+            } else {
+                problem.linearize(&x_prop, &mut grad_trial)
+            };
             let better = f_trial.is_finite()
                 && f_trial - f <= band
                 && dot(&grad_trial, &grad_trial).sqrt() < grad_norm;
             if better {
                 by_gradient = Some(f_trial);
-            } else {
+            } else if !speculative {
                 // Restore the model at x.
                 problem.linearize(&x, &mut grad);
             }
@@ -720,7 +738,11 @@ pub fn solve<P: Problem>(
         if accepted {
             let f_old = f;
             x = x_prop;
-            if let Some(f_trial) = by_gradient {
+            if speculative {
+                problem.accept_trial();
+                f = f_prop;
+                std::mem::swap(&mut grad, &mut grad_trial);
+            } else if let Some(f_trial) = by_gradient {
                 f = f_trial;
                 std::mem::swap(&mut grad, &mut grad_trial);
             } else {
