@@ -143,7 +143,7 @@ pub struct Profile {
     pub factor: f64,
     /// Triangular solves, or the CG iterations.
     pub solve: f64,
-    /// Cost evaluations of trial points and retractions.
+    /// Retractions to trial points (their costs come with their linearizations).
     pub evaluate: f64,
     /// Total.
     pub total: f64,
@@ -297,10 +297,6 @@ struct Problem {
 }
 
 impl Problem {
-    fn cost(&self, x: &[Pose2]) -> f64 {
-        edges_cost(&self.edges, x)
-    }
-
     /// Graph-order poses in the problem's order.
     fn to_problem_order(&self, x: &[Pose2]) -> Vec<Pose2> {
         self.order
@@ -762,8 +758,13 @@ pub fn solve(
                 None => *p,
             })
             .collect();
-        let f_new = problem.cost(&x_new);
         prof.evaluate += t.elapsed().as_secs_f64();
+        // The trial point is linearized at once (its cost is `cost`'s, bit for bit): an accepted
+        // step, the usual case, then needs no second pass over the edges; a rejected one
+        // linearizes x again below.
+        let t = Instant::now();
+        let (f_new, gnorm_new) = linearize(&x_new, &mut normal, &mut g, &mut diag);
+        prof.linearize += t.elapsed().as_secs_f64();
         let rho = (f - f_new) / predicted.max(f64::MIN_POSITIVE);
         tighten = if rho < 0.25 {
             tighten * 0.1
@@ -780,9 +781,7 @@ pub fn solve(
         if accepted {
             let (f_old, g_old) = (f, gnorm);
             x = x_new;
-            let t = Instant::now();
-            (f, gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
-            prof.linearize += t.elapsed().as_secs_f64();
+            (f, gnorm) = (f_new, gnorm_new);
             if settings.method == Method::LevenbergMarquardt {
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
@@ -796,6 +795,9 @@ pub fn solve(
                 stop = Some(rtr::StopReason::RelativeDecrease);
             }
         } else {
+            let t = Instant::now();
+            linearize(&x, &mut normal, &mut g, &mut diag);
+            prof.linearize += t.elapsed().as_secs_f64();
             lambda *= nu;
             nu *= 2.0;
             // Damping this large means no step the cost can resolve exists: stalled at rounding level.

@@ -221,3 +221,52 @@ fn weights_variants_and_bad_input() {
     assert_eq!(iso[(2, 2)], 2.0 * g.edges[0].information[(2, 2)]);
     assert!(solve(&g, &init[..3], &LmSettings::default(), &mut rtr::Silent).is_err());
 }
+
+#[test]
+fn rejected_steps_restore_the_model_and_the_reported_cost_is_the_cost_of_the_estimate() {
+    // Each trial point is linearized at once and x is linearized again after a rejection: from a
+    // far start (rejections happen) LM must still reach the minimum the exact path reaches, and
+    // the cost it reports must be the cost of the poses it returns, bit for bit in the graph's
+    // order (the Cholesky path keeps that order; the multigrid's renumbers and sums in another).
+    let g = posegraph::synthetic::random_graph(40, 30, 0.1, 8);
+    let init = posegraph::synthetic::perturb(&g.poses(), 1.5, 8);
+    let edges: Vec<LmEdge> = g
+        .edges
+        .iter()
+        .map(|e| LmEdge {
+            i: e.i,
+            j: e.j,
+            z: e.measurement,
+            omega: edge_weight(
+                &e.information,
+                &e.measurement,
+                LmSettings::default().weights,
+            )
+            .unwrap(),
+        })
+        .collect();
+    let mut minima = Vec::new();
+    for linear_solver in [LinearSolver::Cholesky, LinearSolver::Amg] {
+        let s = LmSettings {
+            grad_tol: 1e-7,
+            rel_decrease_tol: 0.0,
+            scale_tolerances: false,
+            linear_solver,
+            ..Default::default()
+        };
+        let r = solve(&g, &init, &s, &mut rtr::Silent).unwrap();
+        assert_eq!(r.report.stop, rtr::StopReason::GradientTolerance);
+        assert!(
+            r.report.history.iter().any(|h| !h.accepted),
+            "{linear_solver:?}: no step was rejected, so the restore is not tested"
+        );
+        let f = edges_cost(&edges, &r.poses);
+        if linear_solver == LinearSolver::Cholesky {
+            assert_eq!(r.report.cost.to_bits(), f.to_bits());
+        } else {
+            assert!((r.report.cost - f).abs() <= 1e-14 * f);
+        }
+        minima.push(r.report.cost);
+    }
+    assert!((minima[0] - minima[1]).abs() <= 1e-9 * minima[0]);
+}
