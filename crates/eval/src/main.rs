@@ -77,6 +77,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => info::run(a),
@@ -97,6 +98,24 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+/// Makes glibc's allocator keep freed memory for the process's next allocations instead of
+/// returning it to the kernel, unless `GLIBC_TUNABLES` says otherwise. By default large blocks
+/// are mapped and unmapped one by one and the heap's top is trimmed, so every phase of a solve
+/// (reading, the chordal initialization, the multigrid's first build) faults in fresh zeroed
+/// pages where the previous phase's were just given back: 2.0e6 page faults for a 3.7 GB peak at
+/// 10^6 poses, 22,000 for a 64 MB peak in SE-Sync on city10000_1. Where first touching memory is
+/// slow (the virtual machines measured in README, "Large maps") that is seconds of wall time.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if std::env::var_os("GLIBC_TUNABLES").is_none() {
+        // SAFETY: mallopt only changes the allocator's parameters; called before any thread exists.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_MAX, 0);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX);
         }
     }
 }
