@@ -805,6 +805,13 @@ pub fn solve(
                 stop = Some(rtr::StopReason::RelativeDecrease);
             }
         }
+        // The model held is x's, whether the trial point was accepted or x was linearized again.
+        #[cfg(test)]
+        {
+            let (mut g_x, mut diag_x) = (vec![0.0; g.len()], vec![Matrix3::zeros(); nf]);
+            let (f_x, _) = linearize(&x, &mut normal, &mut g_x, &mut diag_x);
+            assert!(f_x.to_bits() == f.to_bits() && g_x == g && diag_x == diag);
+        }
         let info = rtr::IterInfo {
             k,
             time_s: start.elapsed().as_secs_f64(),

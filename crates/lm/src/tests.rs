@@ -224,12 +224,13 @@ fn weights_variants_and_bad_input() {
 
 #[test]
 fn rejected_steps_restore_the_model_and_the_reported_cost_is_the_cost_of_the_estimate() {
-    // Each trial point is linearized at once and x is linearized again after a rejection: from a
-    // far start (rejections happen) LM must still reach the minimum the exact path reaches, and
+    // Each trial point is linearized at once and x is linearized again after a rejection (in test
+    // builds the solver checks after every iteration that the model it holds is x's, which fails
+    // without that restore): from a far start (rejections happen) LM must reach the minimum, and
     // the cost it reports must be the cost of the poses it returns, bit for bit in the graph's
     // order (the Cholesky path keeps that order; the multigrid's renumbers and sums in another).
     let g = posegraph::synthetic::random_graph(40, 30, 0.1, 8);
-    let init = posegraph::synthetic::perturb(&g.poses(), 1.5, 8);
+    let init = posegraph::synthetic::perturb(&g.poses(), 2.0, 8);
     let edges: Vec<LmEdge> = g
         .edges
         .iter()
