@@ -313,6 +313,22 @@ impl Problem {
     }
 }
 
+/// The graph's edges with the weights LM minimizes, in the graph's order.
+fn lm_edges(graph: &PoseGraph, weights: Weights) -> Result<Vec<LmEdge>, GraphError> {
+    graph
+        .edges
+        .iter()
+        .map(|e| {
+            Ok(LmEdge {
+                i: e.i,
+                j: e.j,
+                z: e.measurement,
+                omega: edge_weight(&e.information, &e.measurement, weights)?,
+            })
+        })
+        .collect()
+}
+
 fn edges_cost(edges: &[LmEdge], x: &[Pose2]) -> f64 {
     edges
         .iter()
@@ -601,18 +617,7 @@ pub fn solve(
         )));
     }
     let mut prof = Profile::default();
-    let edges = graph
-        .edges
-        .iter()
-        .map(|e| {
-            Ok(LmEdge {
-                i: e.i,
-                j: e.j,
-                z: e.measurement,
-                omega: edge_weight(&e.information, &e.measurement, settings.weights)?,
-            })
-        })
-        .collect::<Result<Vec<_>, GraphError>>()?;
+    let edges = lm_edges(graph, settings.weights)?;
     let nf = n - 1;
     // The data's scale is judged in the graph's order, before any renumbering.
     let grad_tol = if settings.scale_tolerances {

@@ -231,21 +231,7 @@ fn rejected_steps_restore_the_model_and_the_reported_cost_is_the_cost_of_the_est
     // order (the Cholesky path keeps that order; the multigrid's renumbers and sums in another).
     let g = posegraph::synthetic::random_graph(40, 30, 0.1, 8);
     let init = posegraph::synthetic::perturb(&g.poses(), 2.0, 8);
-    let edges: Vec<LmEdge> = g
-        .edges
-        .iter()
-        .map(|e| LmEdge {
-            i: e.i,
-            j: e.j,
-            z: e.measurement,
-            omega: edge_weight(
-                &e.information,
-                &e.measurement,
-                LmSettings::default().weights,
-            )
-            .unwrap(),
-        })
-        .collect();
+    let edges = lm_edges(&g, LmSettings::default().weights).unwrap();
     let mut minima = Vec::new();
     for linear_solver in [LinearSolver::Cholesky, LinearSolver::Amg] {
         let s = LmSettings {
