@@ -358,8 +358,6 @@ struct AmgNormal {
     diag: Vec<usize>,
     /// Per edge between free poses: the slots of its `(i, j)` and `(j, i)` blocks.
     edge: Vec<Option<(usize, usize)>>,
-    /// A matrix of `h`'s pattern for the next damped system (the hierarchy's previous one).
-    spare: Option<Bsr<3>>,
     hierarchy: Option<Amg<3>>,
     cg_iterations: usize,
 }
@@ -470,22 +468,27 @@ impl Normal {
                 }
             }
             Normal::Amg(m) => {
-                let mut a = match m.spare.take() {
-                    Some(mut a) => {
-                        a.copy_values_from(&m.h);
-                        a
+                let set_damped_diagonal = |a: &mut Bsr<3>| {
+                    for (i, d) in diag.iter().enumerate() {
+                        a.set(m.diag[i], &damped(d));
                     }
-                    None => m.h.clone(),
                 };
-                for (i, d) in diag.iter().enumerate() {
-                    a.set(m.diag[i], &damped(d));
-                }
                 let built = match m.hierarchy.take() {
-                    Some(mut h) => h.rebuild(a, null()).map(|old| {
-                        m.spare = Some(old);
-                        h
-                    }),
-                    None => Amg::new(a, null(), AmgSettings::default()),
+                    // The damped matrix is written into the hierarchy's own finest matrix.
+                    Some(mut h) => h
+                        .rebuild_in_place(
+                            |a| {
+                                a.copy_values_from(&m.h);
+                                set_damped_diagonal(a);
+                            },
+                            null(),
+                        )
+                        .map(|()| h),
+                    None => {
+                        let mut a = m.h.clone();
+                        set_damped_diagonal(&mut a);
+                        Amg::new(a, null(), AmgSettings::default())
+                    }
                 };
                 lap(t, &mut prof.factor);
                 let Ok(h) = built else {
@@ -588,7 +591,6 @@ fn normal_equations(
         h,
         diag,
         edge,
-        spare: None,
         hierarchy: None,
         cg_iterations: 0,
     });

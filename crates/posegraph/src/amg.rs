@@ -653,6 +653,33 @@ impl<const B: usize> Amg<B> {
         if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
             return Err("the matrix pattern differs from the hierarchy's".into());
         }
+        self.recompute(a, null)
+    }
+
+    /// [`Amg::rebuild`] with the finest matrix's new values written by `fill` into the hierarchy's
+    /// own (which `fill` finds holding the previous values; [`Bsr`]'s methods change values only),
+    /// so no second matrix of the finest pattern is kept (at 10^6 poses 360 MB). After an error the
+    /// hierarchy must not be used.
+    pub fn rebuild_in_place(
+        &mut self,
+        fill: impl FnOnce(&mut Bsr<B>),
+        null: Vec<Block<B>>,
+    ) -> Result<(), String> {
+        let fine = match self.levels.first_mut() {
+            Some(l) => &mut l.a,
+            None => &mut self.coarse_a,
+        };
+        let mut a = std::mem::take(fine);
+        fill(&mut a);
+        if null.len() != a.rows {
+            return Err("one near-null-space block per row of the matrix".into());
+        }
+        self.recompute(a, null).map(drop)
+    }
+
+    /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns the
+    /// previous finest matrix.
+    fn recompute(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
         let (mut a, mut null) = (a, null);
         let mut given = None;
         let mut slot = Vec::new();
@@ -1651,6 +1678,47 @@ mod tests {
         let other = grid(31, &mut rng);
         let err = h.rebuild(other, vec![Matrix3::identity(); 31 * 31]);
         assert!(err.is_err());
+    }
+
+    #[test]
+    fn a_rebuild_in_place_equals_a_rebuild_bit_for_bit() {
+        let mut rng = StdRng::seed_from_u64(6);
+        let a = grid(25, &mut rng);
+        let null = vec![Matrix3::identity(); a.rows()];
+        let (mut moved, mut in_place) = (
+            Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap(),
+            Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap(),
+        );
+        // New values on the same pattern, still SPD: each edge's blocks scaled by 1/2 to 1 (the same
+        // for both), each diagonal block by 1 to 1.6.
+        let mut a2 = a.clone();
+        for i in 0..a2.rows {
+            for k in a2.ptr[i]..a2.ptr[i + 1] {
+                let j = a2.col[k];
+                a2.val[k] *= if i == j {
+                    1.0 + 0.1 * (i % 7) as f64
+                } else {
+                    0.5 + 0.25 * ((i.min(j) * 31 + i.max(j) * 17) % 3) as f64
+                };
+            }
+        }
+        moved.rebuild(a2.clone(), null.clone()).unwrap();
+        in_place
+            .rebuild_in_place(|m| m.copy_values_from(&a2), null.clone())
+            .unwrap();
+        assert!(in_place.matrix().val == a2.val);
+        let n = 3 * a.rows();
+        let b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut v1, mut v2) = (vec![0.0; n], vec![0.0; n]);
+        moved.vcycle(&b, &mut v1);
+        in_place.vcycle(&b, &mut v2);
+        assert!(v1 == v2);
+        // A near-null space of the wrong length is an error.
+        assert!(
+            in_place
+                .rebuild_in_place(|_| {}, null[1..].to_vec())
+                .is_err()
+        );
     }
 
     #[test]

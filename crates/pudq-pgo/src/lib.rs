@@ -189,8 +189,8 @@ pub struct PudqPgo {
     amg: Option<Amg<3>>,
     /// Settings of the multigrid hierarchy.
     pub amg_settings: AmgSettings,
-    /// The fine AMG matrix with its slots (diagonal per free vertex; `(i, j)`, `(j, i)` per edge).
-    amg_matrix: Option<AmgMatrix>,
+    /// The slots of the multigrid's finest matrix.
+    amg_slots: Option<AmgSlots>,
 }
 
 /// What the model at one point keeps: the tangent-basis Jacobians of every edge and, for the
@@ -210,8 +210,9 @@ enum GaussNewtonBlock {
     Edge(usize),
 }
 
-struct AmgMatrix {
-    a: posegraph::amg::Bsr<3>,
+/// Where the Gauss-Newton blocks go in the multigrid's finest matrix: the diagonal slot of each
+/// free vertex, and the `(i, j)` and `(j, i)` slots of each edge between free vertices.
+struct AmgSlots {
     diag: Vec<usize>,
     edge: Vec<Option<(usize, usize)>>,
 }
@@ -293,7 +294,7 @@ impl PudqPgo {
             factor_current: false,
             amg: None,
             amg_settings: AmgSettings::default(),
-            amg_matrix: None,
+            amg_slots: None,
         })
     }
 
@@ -568,54 +569,56 @@ impl PudqPgo {
     }
 
     /// Recomputes the multigrid hierarchy at the current point (its structure, built at the first
-    /// point, is kept: [`Amg::rebuild`]). A lagged hierarchy is a poor preconditioner, because the
+    /// point, is kept: [`Amg::rebuild_in_place`]). A lagged hierarchy is a poor preconditioner, because the
     /// near-null space moves with the poses (measured at 10^5: 172 instead of 60 tCG steps with the
     /// first point's prolongators; at 10^6 stale coarse levels on boundary steps give rho -1.5 and
     /// the radius collapses).
     fn build_amg(&mut self) {
-        let mut m = self.amg_matrix.take().unwrap_or_else(|| {
-            let (a, diag, edge) = Bsr::edge_pattern(
-                self.num_free,
-                self.edges
-                    .iter()
-                    .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
-            );
-            AmgMatrix { a, diag, edge }
-        });
-        m.a.clear();
-        self.gauss_newton_blocks(|at, block| match at {
-            GaussNewtonBlock::Diagonal(f) => m.a.add(m.diag[f], block),
-            GaussNewtonBlock::Edge(k) => {
-                let (ij, ji) = m.edge[k].expect("an edge between free vertices");
-                m.a.add(ij, block);
-                m.a.add(ji, &block.transpose());
-            }
-        });
         self.factorizations += 1;
         let rigid = std::mem::take(&mut self.lin.rigid);
-        let built = match self.amg.take() {
-            // The matrix moves into the hierarchy and its predecessor comes back as the buffer.
-            Some(mut h) => h.rebuild(std::mem::take(&mut m.a), rigid).map(|old| {
-                m.a = old;
-                h
-            }),
-            None => Amg::new(m.a.clone(), rigid, self.amg_settings),
+        let built = match (self.amg.take(), self.amg_slots.take()) {
+            // The new values are written into the hierarchy's own finest matrix.
+            (Some(mut h), Some(slots)) => {
+                let rebuilt = h.rebuild_in_place(|a| self.fill_amg_matrix(a, &slots), rigid);
+                rebuilt.map(|()| (h, slots))
+            }
+            _ => {
+                let (mut a, diag, edge) = Bsr::edge_pattern(
+                    self.num_free,
+                    self.edges
+                        .iter()
+                        .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
+                );
+                let slots = AmgSlots { diag, edge };
+                self.fill_amg_matrix(&mut a, &slots);
+                Amg::new(a, rigid, self.amg_settings).map(|h| (h, slots))
+            }
         };
         match built {
-            Ok(h) => {
+            Ok((h, slots)) => {
                 self.amg = Some(h);
-                self.amg_matrix = Some(m);
+                self.amg_slots = Some(slots);
             }
             Err(_) => {
-                // After a failed rebuild the buffer is gone: the pattern is made again next time.
-                if m.a.rows() == self.num_free {
-                    self.amg_matrix = Some(m);
-                }
+                // The pattern and hierarchy are made again next time.
                 self.amg = None;
                 self.cholesky_failures += 1;
                 self.build_jacobi();
             }
         }
+    }
+
+    /// The Gauss-Newton matrix at the current point into `a` (of the pattern whose slots are `slots`).
+    fn fill_amg_matrix(&self, a: &mut Bsr<3>, slots: &AmgSlots) {
+        a.clear();
+        self.gauss_newton_blocks(|at, block| match at {
+            GaussNewtonBlock::Diagonal(f) => a.add(slots.diag[f], block),
+            GaussNewtonBlock::Edge(k) => {
+                let (ij, ji) = slots.edge[k].expect("an edge between free vertices");
+                a.add(ij, block);
+                a.add(ji, &block.transpose());
+            }
+        });
     }
 
     /// The factorization is lagged once the iterates settle: while the last subproblem ended inside
