@@ -665,20 +665,20 @@ impl<const B: usize> Amg<B> {
         fill: impl FnOnce(&mut Bsr<B>),
         null: Vec<Block<B>>,
     ) -> Result<(), String> {
+        if null.len() != self.matrix().rows {
+            return Err("one near-null-space block per row of the matrix".into());
+        }
         let fine = match self.levels.first_mut() {
             Some(l) => &mut l.a,
             None => &mut self.coarse_a,
         };
         let mut a = std::mem::take(fine);
         fill(&mut a);
-        if null.len() != a.rows {
-            return Err("one near-null-space block per row of the matrix".into());
-        }
         self.recompute(a, null).map(drop)
     }
 
-    /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns the
-    /// previous finest matrix.
+    /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns
+    /// the previous finest matrix.
     fn recompute(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
         let (mut a, mut null) = (a, null);
         let mut given = None;
@@ -871,8 +871,8 @@ fn inverse_diagonal<const B: usize>(a: &Bsr<B>, out: &mut Vec<Block<B>>) -> Resu
 
 /// The inverse of a symmetric block, `None` unless it is positive definite. Up to 3x3: Sylvester's
 /// criterion (every leading minor positive) and nalgebra's closed-form inverse, 10x faster than the
-/// Cholesky factor's inverse (15 against 150 ns per 3x3 block), which larger blocks use. At 10^6 poses the hierarchy inverts 1.1e6 blocks per
-/// recomputation.
+/// Cholesky factor's inverse (15 against 150 ns per 3x3 block), which larger blocks use. At 10^6
+/// poses the hierarchy inverts 1.1e6 blocks per recomputation.
 fn spd_inverse<const B: usize>(m: &Block<B>) -> Option<Block<B>> {
     if B <= 3 {
         let definite = (1..=B).all(|k| m.view((0, 0), (k, k)).determinant() > 0.0);
@@ -1689,8 +1689,8 @@ mod tests {
             Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap(),
             Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap(),
         );
-        // New values on the same pattern, still SPD: each edge's blocks scaled by 1/2 to 1 (the same
-        // for both), each diagonal block by 1 to 1.6.
+        // New values on the same pattern, still SPD: each edge's blocks scaled by 1/2 to 1 (the
+        // same for both), each diagonal block by 1 to 1.6.
         let mut a2 = a.clone();
         for i in 0..a2.rows {
             for k in a2.ptr[i]..a2.ptr[i + 1] {

@@ -569,10 +569,10 @@ impl PudqPgo {
     }
 
     /// Recomputes the multigrid hierarchy at the current point (its structure, built at the first
-    /// point, is kept: [`Amg::rebuild_in_place`]). A lagged hierarchy is a poor preconditioner, because the
-    /// near-null space moves with the poses (measured at 10^5: 172 instead of 60 tCG steps with the
-    /// first point's prolongators; at 10^6 stale coarse levels on boundary steps give rho -1.5 and
-    /// the radius collapses).
+    /// point, is kept: [`Amg::rebuild_in_place`]). A lagged hierarchy is a poor preconditioner,
+    /// because the near-null space moves with the poses (measured at 10^5: 172 instead of 60 tCG
+    /// steps with the first point's prolongators; at 10^6 stale coarse levels on boundary steps
+    /// give rho -1.5 and the radius collapses).
     fn build_amg(&mut self) {
         self.factorizations += 1;
         let rigid = std::mem::take(&mut self.lin.rigid);
@@ -608,7 +608,8 @@ impl PudqPgo {
         }
     }
 
-    /// The Gauss-Newton matrix at the current point into `a` (of the pattern whose slots are `slots`).
+    /// The Gauss-Newton matrix at the current point into `a`, of the pattern whose slots are
+    /// `slots`.
     fn fill_amg_matrix(&self, a: &mut Bsr<3>, slots: &AmgSlots) {
         a.clear();
         self.gauss_newton_blocks(|at, block| match at {
