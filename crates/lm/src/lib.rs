@@ -272,6 +272,19 @@ pub const AMG_MAX_FORCING: f64 = 0.01;
 /// 1e-6, 9.0e6 with Cholesky. From a chordal start no step is that poor, so nothing changes there.
 pub const AMG_MIN_FORCING: f64 = 1e-6;
 
+/// The smallest factor by which a successful [`LinearSolver::Amg`] step multiplies the damping
+/// `lambda` (Nielsen's update `lambda *= max(f, 1 - (2 rho - 1)^3)`, whose `f` is 1/3, kept for
+/// [`LinearSolver::Cholesky`]). On a large map the softest modes of `H` (bending the whole map) have
+/// eigenvalues far below `lambda diag(H)` even at `lambda` 1e-10, so while the damping falls by 3x
+/// per step the cost creeps along them: at 10^6 poses iterations 4-11 each gain about 3e-7 of the
+/// cost, and undamped Gauss-Newton from the same start takes 7 iterations against 14. CG's truncation
+/// (its iterates from zero grow in norm, as in a trust region) also limits the inexact step.
+/// Measured (iterations / CG steps): 10^6 14 / 96 with 1/3, 12 / 77 with 0.1, 12 / 93 with 0.05, 12
+/// / 142 with 0.01 (rejected steps); 10^5 7 / 51, 6 / 39, 6 / 39; 10^5 from the odometry start
+/// unchanged (cost 1.893e7 after 60 iterations); 10^4 5 / 31 and the 3x10^4-pose file 5 / 26
+/// either way.
+pub const AMG_DAMPING_DECREASE: f64 = 0.1;
+
 /// The most CG steps of one [`LinearSolver::Amg`] step (the iterate is used when they run out: CG
 /// iterates from zero are descent steps).
 pub const AMG_MAX_CG: usize = 500;
@@ -790,7 +803,13 @@ pub fn solve(
             x = x_new;
             (f, gnorm) = (f_new, gnorm_new);
             if settings.method == Method::LevenbergMarquardt {
-                lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                // Nielsen's update; the multigrid path lets the damping fall faster.
+                let floor = if linear_solver == LinearSolver::Amg {
+                    AMG_DAMPING_DECREASE
+                } else {
+                    1.0 / 3.0
+                };
+                lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(floor);
                 nu = 2.0;
             }
             // Stalled: the cost no longer resolves the decrease and the gradient is not falling

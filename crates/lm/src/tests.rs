@@ -101,6 +101,23 @@ fn the_multigrid_linear_solver_reaches_the_cholesky_minimum() {
     }
     let (fc, fa) = (chol.report.cost, amg.report.cost);
     assert!((fc - fa).abs() <= 1e-10 * fc, "{fc} vs {fa}");
+    // Nielsen's damping update: a successful step divides lambda by at most 3 with Cholesky, by at
+    // most 1 / AMG_DAMPING_DECREASE with the multigrid, which this solve reaches.
+    let decreases = |r: &LmResult| -> Vec<f64> {
+        let h = &r.report.history;
+        (1..h.len() - 1)
+            .filter(|&k| h[k].accepted)
+            .map(|k| h[k + 1].radius / h[k].radius)
+            .collect()
+    };
+    let (dc, da) = (decreases(&chol), decreases(&amg));
+    assert!(dc.iter().all(|&q| q >= (1.0 - 1e-12) / 3.0), "{dc:?}");
+    assert!(
+        da.iter()
+            .all(|&q| q >= (1.0 - 1e-12) * AMG_DAMPING_DECREASE),
+        "{da:?}"
+    );
+    assert!(da.iter().any(|&q| q < 0.3), "{da:?}");
     let pairs: Vec<(usize, usize)> = g.edges.iter().map(|e| (e.i, e.j)).collect();
     assert!(posegraph::rpe_l(&pairs, &amg.poses, &chol.poses) < 1e-6);
     // The anchor stays put under the renumbering.
