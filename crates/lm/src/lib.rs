@@ -244,7 +244,9 @@ pub enum LinearSolver {
     /// ([`posegraph::amg`], the map's rigid motions as near-null space), stopped at the relative
     /// residual `eta_k = min(AMG_MAX_FORCING, max(sqrt(|g_k| / |g_0|), grad_tol / (2 |g_k|)))`
     /// (Eisenstat & Walker's forcing: loose far from the minimum, tight near it, but no tighter
-    /// than reaching the gradient tolerance needs). The poses are renumbered for memory locality.
+    /// than reaching the gradient tolerance needs). A successful step may divide the damping by up
+    /// to 10 ([`AMG_DAMPING_DECREASE`]; 3 with Cholesky). The poses are renumbered for memory
+    /// locality.
     Amg,
 }
 
@@ -274,15 +276,15 @@ pub const AMG_MIN_FORCING: f64 = 1e-6;
 
 /// The smallest factor by which a successful [`LinearSolver::Amg`] step multiplies the damping
 /// `lambda` (Nielsen's update `lambda *= max(f, 1 - (2 rho - 1)^3)`, whose `f` is 1/3, kept for
-/// [`LinearSolver::Cholesky`]). On a large map the softest modes of `H` (bending the whole map) have
-/// eigenvalues far below `lambda diag(H)` even at `lambda` 1e-10, so while the damping falls by 3x
-/// per step the cost creeps along them: at 10^6 poses iterations 4-11 each gain about 3e-7 of the
-/// cost, and undamped Gauss-Newton from the same start takes 7 iterations against 14. CG's truncation
-/// (its iterates from zero grow in norm, as in a trust region) also limits the inexact step.
-/// Measured (iterations / CG steps): 10^6 14 / 96 with 1/3, 12 / 77 with 0.1, 12 / 93 with 0.05, 12
-/// / 142 with 0.01 (rejected steps); 10^5 7 / 51, 6 / 39, 6 / 39; 10^5 from the odometry start
-/// unchanged (cost 1.893e7 after 60 iterations); 10^4 5 / 31 and the 3x10^4-pose file 5 / 26
-/// either way.
+/// [`LinearSolver::Cholesky`]). On a large map the softest modes of `H` (bending the whole map)
+/// have eigenvalues far below `lambda diag(H)` even at `lambda` 1e-10, so while the damping falls
+/// by 3x per step the cost creeps along them: at 10^6 poses iterations 4-11 each gain about 3e-7
+/// of the cost, and undamped Gauss-Newton from the same start takes 7 iterations against 14. CG's
+/// truncation (its iterates from zero grow in norm, as in a trust region) also limits the inexact
+/// step. Measured (iterations / CG steps): 10^6 14 / 96 with 1/3, 12 / 77 with 0.1, 12 / 93 with
+/// 0.05, 12 / 142 with 0.01 (rejected steps); 10^5 7 / 51, 6 / 39, 6 / 39; 10^5 from the odometry
+/// start unchanged (cost 1.893e7 after 60 iterations); 10^4 5 / 31 and the 3x10^4-pose file 5 /
+/// 26 either way.
 pub const AMG_DAMPING_DECREASE: f64 = 0.1;
 
 /// The most CG steps of one [`LinearSolver::Amg`] step (the iterate is used when they run out: CG
