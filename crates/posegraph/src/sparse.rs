@@ -127,6 +127,7 @@ pub struct BlockPatternBuilder<const B: usize> {
     nblocks: usize,
     pairs: Vec<(usize, usize)>,
     ordering: Ordering,
+    simplicial: bool,
 }
 
 impl<const B: usize> BlockPatternBuilder<B> {
@@ -136,12 +137,20 @@ impl<const B: usize> BlockPatternBuilder<B> {
             nblocks,
             pairs: (0..nblocks).map(|b| (b, b)).collect(),
             ordering: Ordering::default(),
+            simplicial: false,
         }
     }
 
     /// Chooses the fill-reducing ordering (default: nested dissection).
     pub fn ordering(mut self, ordering: Ordering) -> Self {
         self.ordering = ordering;
+        self
+    }
+
+    /// Forces a simplicial factor (default: faer's choice by flops per entry). For a factor solved
+    /// against many more times than it is factored, with few right-hand sides per solve.
+    pub fn simplicial(mut self, simplicial: bool) -> Self {
+        self.simplicial = simplicial;
         self
     }
 
@@ -171,7 +180,11 @@ impl<const B: usize> BlockPatternBuilder<B> {
             // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
             // (2x2 blocks) factors in 11 ms less; Grid1000 and M3500 stay simplicial, where
             // supernodal measured slower.
-            supernodal_flop_ratio_threshold: faer::sparse::linalg::SupernodalThreshold(0.5),
+            supernodal_flop_ratio_threshold: if self.simplicial {
+                faer::sparse::linalg::SupernodalThreshold::FORCE_SIMPLICIAL
+            } else {
+                faer::sparse::linalg::SupernodalThreshold(0.5)
+            },
             ..Default::default()
         };
         let nd = match self.ordering {
@@ -749,6 +762,122 @@ impl<T: ComplexField + Default + Clone> SpdFactor<T> {
     }
 }
 
+impl SpdFactor<f64> {
+    /// [`SpdFactor::solve_many_in_place`] with the right-hand sides stored row by row: row `i` of
+    /// all of them together (`rhs[i * ncols + c]`), as the columns of a column-major `ncols x dim`
+    /// matrix are. On a simplicial factor (see [`BlockPatternBuilder::simplicial`]) each entry of
+    /// the factor updates up to 8 contiguous values of a row at once (faer's solve updates them one
+    /// column at a time, strided by the dimension: SE-Sync's rank-5 preconditioner on city10000
+    /// 3.5 -> 2.6 ms per solve, min of 200), with faer's operations in faer's order, so the result
+    /// is bit for bit that of `solve_many_in_place` on the transposed layout; on a supernodal
+    /// factor faer's solve on a row-major view.
+    pub fn solve_rows_in_place(&self, rhs: &mut [f64], ncols: usize) {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        debug_assert!(self.valid);
+        if ncols == 0 {
+            return;
+        }
+        let n = rhs.len() / ncols;
+        let SymbolicCholeskyRaw::Simplicial(l) = self.symbolic.raw() else {
+            let llt = LltRef::new(&self.symbolic, &self.numeric);
+            let req = self.symbolic.solve_in_place_scratch::<f64>(ncols, self.par);
+            llt.solve_in_place_with_conj(
+                Conj::No,
+                MatMut::from_row_major_slice_mut(rhs, n, ncols),
+                self.par,
+                MemStack::new(&mut MemBuffer::new(req)),
+            );
+            return;
+        };
+        let factor = (l.col_ptr(), l.row_idx(), &self.numeric[..]);
+        let perm = self.symbolic.perm().map(|p| p.arrays());
+        let mut first = 0;
+        while first < ncols {
+            let cols = Columns {
+                rhs: &mut *rhs,
+                width: ncols,
+                first,
+                perm,
+            };
+            first += match ncols - first {
+                1 => simplicial_rows_solve::<1>(factor, cols),
+                2 => simplicial_rows_solve::<2>(factor, cols),
+                3 => simplicial_rows_solve::<3>(factor, cols),
+                4 => simplicial_rows_solve::<4>(factor, cols),
+                5 => simplicial_rows_solve::<5>(factor, cols),
+                6 => simplicial_rows_solve::<6>(factor, cols),
+                7 => simplicial_rows_solve::<7>(factor, cols),
+                _ => simplicial_rows_solve::<8>(factor, cols),
+            };
+        }
+    }
+}
+
+/// Columns `first..` of a row-major right-hand side with `width` columns, and the factor's
+/// fill-reducing permutation (forward, inverse).
+struct Columns<'a> {
+    rhs: &'a mut [f64],
+    width: usize,
+    first: usize,
+    perm: Option<(&'a [usize], &'a [usize])>,
+}
+
+/// `L L^T X = B` in place on `R` columns of a row-major right-hand side, `L` a simplicial factor
+/// in CSC (`col_ptr`, `row_idx`, `val`; each column's diagonal entry first), the columns gathered
+/// in the factor's order and scattered back; returns `R`. The operations are faer's
+/// (`faer::sparse::linalg::triangular_solve`): forward, `x_j *= 1 / l_jj` then `x_i -= l_ij x_j`
+/// down column `j`; backward, `x_j = (x_j - sum l_ij x_i) / l_jj`, the sum taken from the
+/// column's last entry up.
+fn simplicial_rows_solve<const R: usize>(
+    (col_ptr, row_idx, val): (&[usize], &[usize], &[f64]),
+    cols: Columns<'_>,
+) -> usize {
+    let Columns {
+        rhs,
+        width,
+        first,
+        perm,
+    } = cols;
+    let n = col_ptr.len() - 1;
+    let at = |i: usize| i * width + first..i * width + first + R;
+    let mut x = vec![[0.0; R]; n];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let i = perm.map_or(k, |(fwd, _)| fwd[k]);
+        xk.copy_from_slice(&rhs[at(i)]);
+    }
+    for j in 0..n {
+        let (s, e) = (col_ptr[j], col_ptr[j + 1]);
+        let d = val[s].recip();
+        let xj = x[j].map(|v| v * d);
+        x[j] = xj;
+        for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]).rev() {
+            let xi = &mut x[i];
+            for c in 0..R {
+                xi[c] -= l * xj[c];
+            }
+        }
+    }
+    for j in (0..n).rev() {
+        let (s, e) = (col_ptr[j], col_ptr[j + 1]);
+        let mut acc = [0.0; R];
+        for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]).rev() {
+            let xi = &x[i];
+            for c in 0..R {
+                acc[c] += l * xi[c];
+            }
+        }
+        let d = val[s].recip();
+        for c in 0..R {
+            x[j][c] = (x[j][c] - acc[c]) * d;
+        }
+    }
+    for i in 0..n {
+        let k = perm.map_or(i, |(_, inv)| inv[i]);
+        rhs[at(i)].copy_from_slice(&x[k]);
+    }
+    R
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -840,6 +969,91 @@ mod tests {
         pat.factor(&v).unwrap().solve_many_in_place(&mut many, 2);
         for k in 0..6 {
             assert!((many[k] - xd[k]).abs() < 1e-12 && (many[6 + k] - 2.0 * xd[k]).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn a_row_wise_solve_is_the_column_wise_solve_bit_for_bit_on_a_simplicial_factor() {
+        // A 30x30 grid of 2x2 blocks with diagonal links (an SPD connection-Laplacian-like matrix),
+        // factored simplicial (the row-wise kernel) and by faer's choice (supernodal here).
+        let side = 30;
+        let n = side * side;
+        let mut pairs = Vec::new();
+        for r in 0..side {
+            for c in 0..side {
+                let k = r * side + c;
+                if c + 1 < side {
+                    pairs.push((k, k + 1));
+                }
+                if r + 1 < side {
+                    pairs.push((k, k + side));
+                    if c + 1 < side {
+                        pairs.push((k, k + side + 1));
+                    }
+                }
+            }
+        }
+        let factor = |simplicial: bool| {
+            let mut b = BlockPatternBuilder::<2>::new(n)
+                .ordering(Ordering::Amd)
+                .simplicial(simplicial);
+            let slots: Vec<_> = pairs
+                .iter()
+                .map(|&(a, c)| b.push_off_diagonal(a, c))
+                .collect();
+            let pat = b.build().unwrap();
+            let mut v = pat.values();
+            for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+                let (sn, cs) = (0.3 * k as f64).sin_cos();
+                let m = Matrix2::new(cs, -sn, sn, cs) * -(1.0 + 0.1 * (k % 7) as f64);
+                v.add(slot, &if t { m.transpose() } else { m });
+                for i in [a, c] {
+                    v.add(
+                        pat.diagonal(i),
+                        &(Matrix2::identity() * (1.2 + 0.1 * (k % 7) as f64)),
+                    );
+                }
+            }
+            let simplicial_factor = matches!(
+                pat.llt.raw(),
+                faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Simplicial(_)
+            );
+            (pat.factor(&v).unwrap(), simplicial_factor)
+        };
+        let (simp, is_simp) = factor(true);
+        let (auto, auto_simp) = factor(false);
+        assert!(
+            is_simp && !auto_simp,
+            "one simplicial and one supernodal factor"
+        );
+        let dim = 2 * n;
+        for ncols in [1, 2, 3, 5, 8, 11, 17] {
+            // Column c of the right-hand side, column-major, and the same row by row.
+            let col: Vec<f64> = (0..dim * ncols)
+                .map(|k| ((k * 7919) % 1013) as f64 / 1013.0 - 0.5)
+                .collect();
+            let rows_of = |col: &[f64]| -> Vec<f64> {
+                (0..dim * ncols)
+                    .map(|k| col[(k % ncols) * dim + k / ncols])
+                    .collect()
+            };
+            for (f, exact) in [(&simp, true), (&auto, false)] {
+                let mut want = col.clone();
+                f.solve_many_in_place(&mut want, ncols);
+                let mut got = rows_of(&col);
+                f.solve_rows_in_place(&mut got, ncols);
+                let want = rows_of(&want);
+                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                    if exact {
+                        assert_eq!(g.to_bits(), w.to_bits(), "ncols {ncols}, entry {k}");
+                    } else {
+                        assert!(
+                            (g - w).abs() <= 1e-12 * w.abs().max(1.0),
+                            "ncols {ncols}, {k}"
+                        );
+                    }
+                }
+            }
         }
     }
 

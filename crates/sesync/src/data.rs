@@ -49,9 +49,12 @@ pub struct EdgePattern<const B: usize> {
 }
 
 impl<const B: usize> EdgePattern<B> {
-    /// The pattern of `edges` over `n` vertices.
-    pub fn new(n: usize, edges: &[IsoEdge]) -> Result<Self, GraphError> {
-        let mut b = BlockPatternBuilder::<B>::new(n).ordering(Ordering::AutoScalarAmd);
+    /// The pattern of `edges` over `n` vertices (`simplicial`: see
+    /// [`BlockPatternBuilder::simplicial`]).
+    pub fn new(n: usize, edges: &[IsoEdge], simplicial: bool) -> Result<Self, GraphError> {
+        let mut b = BlockPatternBuilder::<B>::new(n)
+            .ordering(Ordering::AutoScalarAmd)
+            .simplicial(simplicial);
         let slots = edges
             .iter()
             .map(|e| b.push_off_diagonal(e.i, e.j))
@@ -143,15 +146,18 @@ impl SyncData {
     /// The 3x3-block pattern over `(t_i, R_i)` (built, with its symbolic factorization, on first use).
     pub fn pattern3(&self) -> Result<&EdgePattern<3>, GraphError> {
         self.pattern3
-            .get_or_init(|| EdgePattern::new(self.n, &self.edges).map_err(|e| e.to_string()))
+            .get_or_init(|| EdgePattern::new(self.n, &self.edges, false).map_err(|e| e.to_string()))
             .as_ref()
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
 
-    /// The 2x2-block pattern over the rotations (built on first use).
+    /// The 2x2-block pattern over the rotations (built on first use), simplicial: the
+    /// preconditioners factored on it are solved at every tCG step, which a simplicial factor does
+    /// faster ([`posegraph::sparse::SpdFactor::solve_rows_in_place`]; SE-Sync on city10000_1
+    /// 1.19 -> 1.04 s, medians of 6 interleaved runs).
     pub fn pattern2(&self) -> Result<&EdgePattern<2>, GraphError> {
         self.pattern2
-            .get_or_init(|| EdgePattern::new(self.n, &self.edges).map_err(|e| e.to_string()))
+            .get_or_init(|| EdgePattern::new(self.n, &self.edges, true).map_err(|e| e.to_string()))
             .as_ref()
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
@@ -161,49 +167,53 @@ impl SyncData {
         self.lap_factor.solve_in_place(b);
     }
 
-    /// [`SyncData::laplacian_solve`] for `ncols` right-hand sides of length `n`, stored one after
-    /// another.
-    pub fn laplacian_solve_many(&self, b: &mut [f64], ncols: usize) {
-        self.lap_factor.solve_many_in_place(b, ncols);
+    /// [`SyncData::laplacian_solve`] for `ncols` right-hand sides of length `n` stored row by row
+    /// (`b[v * ncols + c]`, see [`SpdFactor::solve_rows_in_place`]).
+    pub fn laplacian_solve_rows(&self, b: &mut [f64], ncols: usize) {
+        self.lap_factor.solve_rows_in_place(b, ncols);
     }
 
     /// `out = Y Q` for `Y` an `r x 2n` matrix stored column-major (vertex `i` in columns `2i, 2i+1`).
     pub fn q_product(&self, y: &[f64], r: usize, out: &mut [f64]) {
-        let n = self.n;
         out.iter_mut().for_each(|o| *o = 0.0);
-        let col = |k: usize| &y[k * r..(k + 1) * r];
-        // T = Y V~^T (r x n), stored row-major so each row is solved in place.
-        let mut t = vec![0.0; r * n];
+        // Vertex `v`'s two columns of an `r x 2n` matrix, `2r` values.
+        let cols = |v: usize| 2 * v * r..2 * (v + 1) * r;
+        // T = Y V~^T (r x n), with column `v` (its `r` values) at `t[v * r..]`: the layout the
+        // row-wise Laplacian solve takes.
+        let mut t = vec![0.0; r * self.n];
         for e in &self.edges {
-            let (yi0, yi1, yj0, yj1) = (
-                col(2 * e.i),
-                col(2 * e.i + 1),
-                col(2 * e.j),
-                col(2 * e.j + 1),
-            );
+            let (yi, yj) = (&y[cols(e.i)], &y[cols(e.j)]);
             let (rr, k, tau) = (&e.rot, e.kappa, e.tau);
+            let yit = |c: usize| yi[c] * e.t[0] + yi[r + c] * e.t[1];
+            for (c, tj) in t[e.j * r..(e.j + 1) * r].iter_mut().enumerate() {
+                *tj += tau * yit(c);
+            }
+            for (c, ti) in t[e.i * r..(e.i + 1) * r].iter_mut().enumerate() {
+                *ti -= tau * yit(c);
+            }
+            // Y L(G~rho): block i += k (Y_i - Y_j R~^T), block j += k (Y_j - Y_i R~).
+            let (oi0, oi1) = out[cols(e.i)].split_at_mut(r);
             for c in 0..r {
-                let yit = yi0[c] * e.t[0] + yi1[c] * e.t[1];
-                t[c * n + e.j] += tau * yit;
-                t[c * n + e.i] -= tau * yit;
-                // Y L(G~rho): block i += k (Y_i - Y_j R~^T), block j += k (Y_j - Y_i R~).
-                let (a0, a1) = (yi0[c], yi1[c]);
-                let (b0, b1) = (yj0[c], yj1[c]);
-                out[2 * e.i * r + c] +=
-                    k * (a0 - (b0 * rr[(0, 0)] + b1 * rr[(0, 1)])) + tau * yit * e.t[0];
-                out[(2 * e.i + 1) * r + c] +=
-                    k * (a1 - (b0 * rr[(1, 0)] + b1 * rr[(1, 1)])) + tau * yit * e.t[1];
-                out[2 * e.j * r + c] += k * (b0 - (a0 * rr[(0, 0)] + a1 * rr[(1, 0)]));
-                out[(2 * e.j + 1) * r + c] += k * (b1 - (a0 * rr[(0, 1)] + a1 * rr[(1, 1)]));
+                let (a0, a1, b0, b1) = (yi[c], yi[r + c], yj[c], yj[r + c]);
+                oi0[c] += k * (a0 - (b0 * rr[(0, 0)] + b1 * rr[(0, 1)])) + tau * yit(c) * e.t[0];
+                oi1[c] += k * (a1 - (b0 * rr[(1, 0)] + b1 * rr[(1, 1)])) + tau * yit(c) * e.t[1];
+            }
+            let (oj0, oj1) = out[cols(e.j)].split_at_mut(r);
+            for c in 0..r {
+                let (a0, a1, b0, b1) = (yi[c], yi[r + c], yj[c], yj[r + c]);
+                oj0[c] += k * (b0 - (a0 * rr[(0, 0)] + a1 * rr[(1, 0)]));
+                oj1[c] += k * (b1 - (a0 * rr[(0, 1)] + a1 * rr[(1, 1)]));
             }
         }
-        self.laplacian_solve_many(&mut t, r);
+        self.laplacian_solve_rows(&mut t, r);
         // - S V~ with S = T L^+: block i -= tau (S_j - S_i) t~^T.
         for e in &self.edges {
+            let (ti, tj) = (&t[e.i * r..(e.i + 1) * r], &t[e.j * r..(e.j + 1) * r]);
+            let (oi0, oi1) = out[cols(e.i)].split_at_mut(r);
             for c in 0..r {
-                let d = t[c * n + e.j] - t[c * n + e.i];
-                out[2 * e.i * r + c] -= e.tau * d * e.t[0];
-                out[(2 * e.i + 1) * r + c] -= e.tau * d * e.t[1];
+                let d = tj[c] - ti[c];
+                oi0[c] -= e.tau * d * e.t[0];
+                oi1[c] -= e.tau * d * e.t[1];
             }
         }
     }

@@ -179,21 +179,10 @@ impl rtr::Problem for StiefelProblem<'_> {
             out.copy_from_slice(r);
             return;
         };
-        // Solve with all rows of the r x ncols matrix in one pass (its transpose, column-major),
-        // then project.
-        let (rr, nc) = (self.r, self.ncols());
-        let mut rows = vec![0.0; nc * rr];
-        for k in 0..nc {
-            for c in 0..rr {
-                rows[c * nc + k] = r[k * rr + c];
-            }
-        }
-        f.solve_many_in_place(&mut rows, rr);
-        for k in 0..nc {
-            for c in 0..rr {
-                out[k * rr + c] = rows[c * nc + k];
-            }
-        }
+        // The r x ncols matrix column-major is its transpose row by row: one pass over the factor
+        // for all r rows.
+        out.copy_from_slice(r);
+        f.solve_rows_in_place(out, self.r);
         self.project(&self.y, out);
     }
 

@@ -44,7 +44,7 @@ fn real_form(h: [[C; 2]; 2]) -> Matrix4<f64> {
 impl ComplexK {
     /// The pattern (and its symbolic factorization) and the edge blocks of `M_c`.
     pub fn new(data: &SyncData) -> Result<Self, GraphError> {
-        let p4 = EdgePattern::new(data.n, &data.edges)?;
+        let p4 = EdgePattern::new(data.n, &data.edges, false)?;
         let blocks = data
             .edges
             .iter()

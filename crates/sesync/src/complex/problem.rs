@@ -42,10 +42,10 @@ fn edge_complex(e: &crate::data::IsoEdge) -> (C, C) {
 pub fn q_product(data: &SyncData, y: &[f64], r: usize, out: &mut [f64]) -> f64 {
     let n = data.n;
     out.iter_mut().for_each(|o| *o = 0.0);
-    // T = Y V_c^T (r rows x n): the real parts of its rows, then the imaginary parts, each row
-    // contiguous, so that one Laplacian solve handles all 2r of them.
+    // T = Y V_c^T (r rows x n), column `v` at `t[2 r v..]` in the layout of `y` (the real and
+    // imaginary parts of its `r` entries interleaved): one row-wise Laplacian solve handles all
+    // `2 r` real rows.
     let mut t = vec![0.0; 2 * r * n];
-    let (t_re, t_im) = t.split_at_mut(r * n);
     for e in &data.edges {
         let (rij, tij) = edge_complex(e);
         let (k2, tau) = (2.0 * e.kappa, e.tau);
@@ -57,23 +57,17 @@ pub fn q_product(data: &SyncData, y: &[f64], r: usize, out: &mut [f64]) -> f64 {
             add(out, a, (yi - rij.conj() * yj) * k2 + yi * tt);
             add(out, b, (yj - rij * yi) * k2);
             let d = tij * yi * tau;
-            t_re[c * n + e.j] += d.re;
-            t_im[c * n + e.j] += d.im;
-            t_re[c * n + e.i] -= d.re;
-            t_im[c * n + e.i] -= d.im;
+            add(&mut t, b, d);
+            add(&mut t, a, -d);
         }
     }
-    data.laplacian_solve_many(&mut t, 2 * r);
-    let (t_re, t_im) = t.split_at(r * n);
+    data.laplacian_solve_rows(&mut t, 2 * r);
     // - S V_c^H with S = T L^+: column i -= tau conj(t_ij) (S_j - S_i).
     for e in &data.edges {
         let (_, tij) = edge_complex(e);
         let w = tij.conj() * e.tau;
         for c in 0..r {
-            let d = C::new(
-                t_re[c * n + e.j] - t_re[c * n + e.i],
-                t_im[c * n + e.j] - t_im[c * n + e.i],
-            );
+            let d = get(&t, e.j * r + c) - get(&t, e.i * r + c);
             add(out, e.i * r + c, -(w * d));
         }
     }
@@ -207,20 +201,22 @@ impl rtr::Problem for ComplexProblem<'_> {
             return;
         };
         // Each complex row of the r x n matrix is a real 2n vector for the real-form factor; all r
-        // of them are solved in one pass.
-        let (r, n) = (self.r, self.data.n);
-        let mut rows = vec![0.0; 2 * n * r];
-        for c in 0..r {
-            for i in 0..n {
-                rows[c * 2 * n + 2 * i] = g[2 * (i * r + c)];
-                rows[c * 2 * n + 2 * i + 1] = g[2 * (i * r + c) + 1];
+        // of them are solved in one pass, row by row: real row `2i + k` (part `k` of entry `i`)
+        // holds the `r` values of vertex `i`'s column.
+        let r = self.r;
+        for (o, gi) in out.chunks_exact_mut(2 * r).zip(g.chunks_exact(2 * r)) {
+            for c in 0..r {
+                o[c] = gi[2 * c];
+                o[r + c] = gi[2 * c + 1];
             }
         }
-        f.solve_many_in_place(&mut rows, r);
-        for c in 0..r {
-            for i in 0..n {
-                out[2 * (i * r + c)] = rows[c * 2 * n + 2 * i];
-                out[2 * (i * r + c) + 1] = rows[c * 2 * n + 2 * i + 1];
+        f.solve_rows_in_place(out, r);
+        let mut col = vec![0.0; 2 * r];
+        for o in out.chunks_exact_mut(2 * r) {
+            col.copy_from_slice(o);
+            for c in 0..r {
+                o[2 * c] = col[c];
+                o[2 * c + 1] = col[r + c];
             }
         }
         self.project(&self.y, out);
