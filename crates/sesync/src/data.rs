@@ -11,7 +11,7 @@
 //! at vertex 0, which on the range of `V~` gives `L^+` up to a constant that `V~^T` annihilates).
 
 use nalgebra::{Matrix2, Vector2};
-use posegraph::sparse::{BlockPattern, BlockPatternBuilder, Ordering, SpdFactor};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, ND_MIN_BLOCKS, Ordering, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use std::sync::OnceLock;
 
@@ -151,13 +151,18 @@ impl SyncData {
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
 
-    /// The 2x2-block pattern over the rotations (built on first use), simplicial: the
-    /// preconditioners factored on it are solved at every tCG step, which a simplicial factor does
-    /// faster ([`posegraph::sparse::SpdFactor::solve_rows_in_place`]; SE-Sync on city10000_1
-    /// 1.19 -> 1.04 s, medians of 6 interleaved runs).
+    /// The 2x2-block pattern over the rotations (built on first use). Simplicial below
+    /// [`ND_MIN_BLOCKS`] vertices: the preconditioners factored on it are solved at every tCG step,
+    /// which a simplicial factor does faster ([`SpdFactor::solve_rows_in_place`]; SE-Sync on
+    /// city10000_1 1.19 -> 1.04 s, medians of 6 interleaved runs), while on larger maps the
+    /// supernodal factorization's speed wins (10^5-pose city: 13.9 s supernodal, 18.5 s
+    /// simplicial).
     pub fn pattern2(&self) -> Result<&EdgePattern<2>, GraphError> {
         self.pattern2
-            .get_or_init(|| EdgePattern::new(self.n, &self.edges, true).map_err(|e| e.to_string()))
+            .get_or_init(|| {
+                EdgePattern::new(self.n, &self.edges, self.n < ND_MIN_BLOCKS)
+                    .map_err(|e| e.to_string())
+            })
             .as_ref()
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
