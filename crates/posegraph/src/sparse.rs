@@ -840,11 +840,12 @@ fn simplicial_rows_solve<const R: usize>(
     } = cols;
     let n = col_ptr.len() - 1;
     let at = |i: usize| i * width + first..i * width + first + R;
-    let mut x = vec![[0.0; R]; n];
-    for (k, xk) in x.iter_mut().enumerate() {
-        let i = perm.map_or(k, |(fwd, _)| fwd[k]);
-        xk.copy_from_slice(&rhs[at(i)]);
-    }
+    let mut x: Vec<[f64; R]> = (0..n)
+        .map(|k| {
+            let i = perm.map_or(k, |(fwd, _)| fwd[k]);
+            std::array::from_fn(|c| rhs[at(i)][c])
+        })
+        .collect();
     for j in 0..n {
         let (s, e) = (col_ptr[j], col_ptr[j + 1]);
         let d = val[s].recip();

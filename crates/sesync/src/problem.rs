@@ -13,6 +13,20 @@ use crate::data::SyncData;
 use nalgebra::{Matrix2, SymmetricEigen};
 use posegraph::sparse::SpdFactor;
 
+/// `self.method::<R>(args)` with the rank `self.r` a compile-time constant `R` for the polish's and
+/// the staircase's usual ranks (loops over a block's `r` entries unrolled), `R = 0` (`self.r` at
+/// run time) for the others.
+macro_rules! by_rank {
+    ($s:ident.$m:ident($($a:expr),*)) => {
+        match $s.r {
+            2 => $s.$m::<2>($($a),*),
+            5 => $s.$m::<5>($($a),*),
+            6 => $s.$m::<6>($($a),*),
+            _ => $s.$m::<0>($($a),*),
+        }
+    };
+}
+
 /// Which relaxation is optimized.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Formulation {
@@ -84,9 +98,10 @@ impl<'a> StiefelProblem<'a> {
         ((w * i + o) * self.r, (w * i + o + 1) * self.r)
     }
 
-    /// `sym(Y_i^T V_i)` for rotation block `i`.
-    fn sym_block(&self, y: &[f64], v: &[f64], i: usize) -> Matrix2<f64> {
-        let r = self.r;
+    /// `sym(Y_i^T V_i)` for rotation block `i` (`R`: the rank as a compile-time constant, 0 for
+    /// `self.r`; see `by_rank!`).
+    fn sym_block<const R: usize>(&self, y: &[f64], v: &[f64], i: usize) -> Matrix2<f64> {
+        let r = if R > 0 { R } else { self.r };
         let (c0, c1) = self.rot_cols(i);
         let d = |a: usize, b: usize| -> f64 { (0..r).map(|k| y[a + k] * v[b + k]).sum() };
         let m = Matrix2::new(d(c0, c0), d(c0, c1), d(c1, c0), d(c1, c1));
@@ -94,9 +109,16 @@ impl<'a> StiefelProblem<'a> {
     }
 
     /// `v_i -= y_i * s` on rotation block `i`.
-    fn sub_block_times(&self, y: &[f64], s: &Matrix2<f64>, i: usize, v: &mut [f64]) {
+    fn sub_block_times<const R: usize>(
+        &self,
+        y: &[f64],
+        s: &Matrix2<f64>,
+        i: usize,
+        v: &mut [f64],
+    ) {
+        let r = if R > 0 { R } else { self.r };
         let (c0, c1) = self.rot_cols(i);
-        for k in 0..self.r {
+        for k in 0..r {
             let (a, b) = (y[c0 + k], y[c1 + k]);
             v[c0 + k] -= a * s[(0, 0)] + b * s[(1, 0)];
             v[c1 + k] -= a * s[(0, 1)] + b * s[(1, 1)];
@@ -105,9 +127,29 @@ impl<'a> StiefelProblem<'a> {
 
     /// Projects `v` onto the tangent space at `y` (identity on translation columns).
     pub fn project(&self, y: &[f64], v: &mut [f64]) {
+        by_rank!(self.project_rank(y, v))
+    }
+
+    fn project_rank<const R: usize>(&self, y: &[f64], v: &mut [f64]) {
         for i in 0..self.data.n {
-            let s = self.sym_block(y, v, i);
-            self.sub_block_times(y, &s, i, v);
+            let s = self.sym_block::<R>(y, v, i);
+            self.sub_block_times::<R>(y, &s, i, v);
+        }
+    }
+
+    /// `sym(Y_i^T V_i)` of every rotation block.
+    fn sym_blocks<const R: usize>(&self, y: &[f64], v: &[f64]) -> Vec<Matrix2<f64>> {
+        (0..self.data.n)
+            .map(|i| self.sym_block::<R>(y, v, i))
+            .collect()
+    }
+
+    /// `out_i -= v_i sym(Y_i^T grad_i)` per rotation block, with the blocks cached by the last
+    /// linearization (the Hessian's Weingarten term; with `v = y` the Riemannian gradient's
+    /// projection).
+    fn weingarten<const R: usize>(&self, v: &[f64], out: &mut [f64]) {
+        for (i, s) in self.sym.iter().enumerate() {
+            self.sub_block_times::<R>(v, s, i, out);
         }
     }
 
@@ -116,7 +158,7 @@ impl<'a> StiefelProblem<'a> {
         let mut ys = vec![0.0; y.len()];
         self.data_product(y, &mut ys);
         (0..self.data.n)
-            .map(|i| self.sym_block(y, &ys, i))
+            .map(|i| self.sym_block::<0>(y, &ys, i))
             .collect()
     }
 }
@@ -152,13 +194,8 @@ impl rtr::Problem for StiefelProblem<'_> {
     fn linearize(&mut self, y: &Vec<f64>, grad: &mut [f64]) -> f64 {
         let f = self.data_product(y, grad);
         grad.iter_mut().for_each(|g| *g *= 2.0);
-        self.sym = (0..self.data.n)
-            .map(|i| self.sym_block(y, grad, i))
-            .collect();
-        for i in 0..self.data.n {
-            let s = self.sym[i];
-            self.sub_block_times(y, &s, i, grad);
-        }
+        self.sym = by_rank!(self.sym_blocks(y, grad));
+        by_rank!(self.weingarten(y, grad));
         self.y = y.clone();
         f
     }
@@ -166,11 +203,8 @@ impl rtr::Problem for StiefelProblem<'_> {
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
         self.data_product(v, out);
         out.iter_mut().for_each(|o| *o *= 2.0);
-        for i in 0..self.data.n {
-            // Weingarten term: - V_i sym(Y_i^T grad_i).
-            let s = self.sym[i];
-            self.sub_block_times(v, &s, i, out);
-        }
+        // Weingarten term: - V_i sym(Y_i^T grad_i).
+        by_rank!(self.weingarten(v, out));
         self.project(&self.y, out);
     }
 
