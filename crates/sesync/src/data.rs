@@ -180,13 +180,7 @@ impl SyncData {
 
     /// `out = Y Q` for `Y` an `r x 2n` matrix stored column-major (vertex `i` in columns `2i, 2i+1`).
     pub fn q_product(&self, y: &[f64], r: usize, out: &mut [f64]) {
-        // The staircase's usual ranks with `r` a constant (unrolled loops), others as given.
-        match r {
-            2 => self.q_product_rank::<2>(y, r, out),
-            5 => self.q_product_rank::<5>(y, r, out),
-            6 => self.q_product_rank::<6>(y, r, out),
-            _ => self.q_product_rank::<0>(y, r, out),
-        }
+        by_rank!(r, self.q_product_rank(y, r, out))
     }
 
     /// [`SyncData::q_product`] with the rank `R` fixed at compile time (`R = 0`: `r` as given).

@@ -19,6 +19,20 @@
 // Links the system BLAS/LAPACK that clarabel's SDP support calls.
 use system_lapack as _;
 
+/// `$s.$m::<R>(args)` with the rank `$r` a compile-time constant `R` for the polish's and the
+/// staircase's usual ranks (2, 5, 6: the loops over a block's `r` entries unrolled), `R = 0` (the
+/// rank at run time) for the others. Each method takes `R` as `if R > 0 { R } else { rank }`.
+macro_rules! by_rank {
+    ($r:expr, $s:ident.$m:ident($($a:expr),*)) => {
+        match $r {
+            2 => $s.$m::<2>($($a),*),
+            5 => $s.$m::<5>($($a),*),
+            6 => $s.$m::<6>($($a),*),
+            _ => $s.$m::<0>($($a),*),
+        }
+    };
+}
+
 pub mod certify;
 pub mod complex;
 pub mod data;

@@ -13,20 +13,6 @@ use crate::data::SyncData;
 use nalgebra::{Matrix2, SymmetricEigen};
 use posegraph::sparse::SpdFactor;
 
-/// `self.method::<R>(args)` with the rank `self.r` a compile-time constant `R` for the polish's and
-/// the staircase's usual ranks (loops over a block's `r` entries unrolled), `R = 0` (`self.r` at
-/// run time) for the others.
-macro_rules! by_rank {
-    ($s:ident.$m:ident($($a:expr),*)) => {
-        match $s.r {
-            2 => $s.$m::<2>($($a),*),
-            5 => $s.$m::<5>($($a),*),
-            6 => $s.$m::<6>($($a),*),
-            _ => $s.$m::<0>($($a),*),
-        }
-    };
-}
-
 /// Which relaxation is optimized.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Formulation {
@@ -127,7 +113,7 @@ impl<'a> StiefelProblem<'a> {
 
     /// Projects `v` onto the tangent space at `y` (identity on translation columns).
     pub fn project(&self, y: &[f64], v: &mut [f64]) {
-        by_rank!(self.project_rank(y, v))
+        by_rank!(self.r, self.project_rank(y, v))
     }
 
     fn project_rank<const R: usize>(&self, y: &[f64], v: &mut [f64]) {
@@ -194,8 +180,8 @@ impl rtr::Problem for StiefelProblem<'_> {
     fn linearize(&mut self, y: &Vec<f64>, grad: &mut [f64]) -> f64 {
         let f = self.data_product(y, grad);
         grad.iter_mut().for_each(|g| *g *= 2.0);
-        self.sym = by_rank!(self.sym_blocks(y, grad));
-        by_rank!(self.weingarten(y, grad));
+        self.sym = by_rank!(self.r, self.sym_blocks(y, grad));
+        by_rank!(self.r, self.weingarten(y, grad));
         self.y = y.clone();
         f
     }
@@ -204,7 +190,7 @@ impl rtr::Problem for StiefelProblem<'_> {
         self.data_product(v, out);
         out.iter_mut().for_each(|o| *o *= 2.0);
         // Weingarten term: - V_i sym(Y_i^T grad_i).
-        by_rank!(self.weingarten(v, out));
+        by_rank!(self.r, self.weingarten(v, out));
         self.project(&self.y, out);
     }
 
