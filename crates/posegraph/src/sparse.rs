@@ -768,7 +768,7 @@ impl SpdFactor<f64> {
     /// matrix are. On a simplicial factor (see [`BlockPatternBuilder::simplicial`]) each entry of
     /// the factor updates up to 8 contiguous values of a row at once (faer's solve updates them one
     /// column at a time, strided by the dimension: SE-Sync's rank-5 preconditioner on city10000
-    /// 3.5 -> 2.6 ms per solve, min of 200), with faer's operations in faer's order, so the result
+    /// 3.2 -> 1.8 ms per solve, min of 200), with faer's operations in faer's order, so the result
     /// is bit for bit that of `solve_many_in_place` on the transposed layout; on a supernodal
     /// factor faer's solve on a row-major view.
     pub fn solve_rows_in_place(&self, rhs: &mut [f64], ncols: usize) {
