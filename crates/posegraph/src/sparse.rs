@@ -851,7 +851,7 @@ fn simplicial_rows_solve<const R: usize>(
         let d = val[s].recip();
         let xj = x[j].map(|v| v * d);
         x[j] = xj;
-        for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]).rev() {
+        for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]) {
             let xi = &mut x[i];
             for c in 0..R {
                 xi[c] -= l * xj[c];
