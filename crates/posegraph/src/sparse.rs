@@ -884,6 +884,26 @@ mod tests {
     use super::*;
     use nalgebra::Matrix2;
 
+    /// The edges of a `side x side` grid, cell by cell: right, down and (with `diagonal`) down-right.
+    fn grid_pairs(side: usize, diagonal: bool) -> Vec<(usize, usize)> {
+        let mut pairs = Vec::new();
+        for r in 0..side {
+            for c in 0..side {
+                let k = r * side + c;
+                if c + 1 < side {
+                    pairs.push((k, k + 1));
+                }
+                if r + 1 < side {
+                    pairs.push((k, k + side));
+                    if diagonal && c + 1 < side {
+                        pairs.push((k, k + side + 1));
+                    }
+                }
+            }
+        }
+        pairs
+    }
+
     #[test]
     fn bandwidth_ordering_is_a_permutation_that_narrows_a_shuffled_grid() {
         // A 30x30 grid under a scrambled numbering, plus a separate 3-block path and an isolated
@@ -891,18 +911,10 @@ mod tests {
         let side = 30;
         let n = side * side + 4;
         let label = |k: usize| (k * 7919) % (side * side);
-        let mut pairs = Vec::new();
-        for r in 0..side {
-            for c in 0..side {
-                let k = r * side + c;
-                if c + 1 < side {
-                    pairs.push((label(k), label(k + 1)));
-                }
-                if r + 1 < side {
-                    pairs.push((label(k), label(k + side)));
-                }
-            }
-        }
+        let mut pairs: Vec<(usize, usize)> = grid_pairs(side, false)
+            .into_iter()
+            .map(|(a, b)| (label(a), label(b)))
+            .collect();
         let base = side * side;
         pairs.extend([(base, base + 1), (base + 2, base + 1), (base, base)]);
         let perm = bandwidth_ordering(n, &pairs);
@@ -979,21 +991,7 @@ mod tests {
         // factored simplicial (the row-wise kernel) and by faer's choice (supernodal here).
         let side = 30;
         let n = side * side;
-        let mut pairs = Vec::new();
-        for r in 0..side {
-            for c in 0..side {
-                let k = r * side + c;
-                if c + 1 < side {
-                    pairs.push((k, k + 1));
-                }
-                if r + 1 < side {
-                    pairs.push((k, k + side));
-                    if c + 1 < side {
-                        pairs.push((k, k + side + 1));
-                    }
-                }
-            }
-        }
+        let pairs = grid_pairs(side, true);
         let factor = |simplicial: bool| {
             let mut b = BlockPatternBuilder::<2>::new(n)
                 .ordering(Ordering::Amd)
@@ -1064,18 +1062,7 @@ mod tests {
         // from a grid vertex back to itself, a dangling chain ending in a leaf, a separate cycle
         // of four and an isolated vertex.
         let side = 12;
-        let mut pairs = Vec::new();
-        for r in 0..side {
-            for c in 0..side {
-                let k = r * side + c;
-                if c + 1 < side {
-                    pairs.push((k, k + 1));
-                }
-                if r + 1 < side {
-                    pairs.push((k, k + side));
-                }
-            }
-        }
+        let mut pairs = grid_pairs(side, false);
         let mut n = side * side;
         let mut path = |from: usize, len: usize, to: Option<usize>, pairs: &mut Vec<_>| {
             let mut prev = from;
