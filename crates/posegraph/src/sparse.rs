@@ -679,12 +679,18 @@ impl BlockPattern<1> {
     /// blocks are all scaled rotations (e.g. the chordal initialization's rotation system): the
     /// factor of the same ordering has a quarter of the entries and half the flops.
     pub fn solve_hermitian(&self, vals: &[c64], rhs: &mut [c64]) -> Result<(), String> {
+        self.factor_hermitian(vals)?.solve_in_place(rhs);
+        Ok(())
+    }
+
+    /// The Cholesky factor of the Hermitian positive definite matrix of this (scalar) pattern with
+    /// complex values `vals` (as in [`BlockPattern::solve_hermitian`]).
+    pub fn factor_hermitian(&self, vals: &[c64]) -> Result<SpdFactor<c64>, String> {
         let m = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, vals)
             .map_err(|e| format!("{e:?}"))?;
         let mut f = SpdFactor::<c64>::new(self.llt.clone());
         f.factor_matrix(m.as_ref())?;
-        f.solve_in_place(rhs);
-        Ok(())
+        Ok(f)
     }
 }
 
@@ -789,27 +795,138 @@ impl SpdFactor<f64> {
             );
             return;
         };
-        let factor = (l.col_ptr(), l.row_idx(), &self.numeric[..]);
-        let perm = self.symbolic.perm().map(|p| p.arrays());
-        let mut first = 0;
-        while first < ncols {
-            let cols = Columns {
-                rhs: &mut *rhs,
-                width: ncols,
-                first,
-                perm,
-            };
-            first += match ncols - first {
-                1 => simplicial_rows_solve::<1>(factor, cols),
-                2 => simplicial_rows_solve::<2>(factor, cols),
-                3 => simplicial_rows_solve::<3>(factor, cols),
-                4 => simplicial_rows_solve::<4>(factor, cols),
-                5 => simplicial_rows_solve::<5>(factor, cols),
-                6 => simplicial_rows_solve::<6>(factor, cols),
-                7 => simplicial_rows_solve::<7>(factor, cols),
-                _ => simplicial_rows_solve::<8>(factor, cols),
-            };
+        simplicial_rows_solve::<f64, 1>(l, &self.numeric, self.symbolic.perm(), rhs, ncols);
+    }
+}
+
+impl SpdFactor<c64> {
+    /// Solves the real form of this complex Hermitian system (each entry `a + ib` the 2x2 block
+    /// `[[a, -b], [b, a]]`, each unknown `x + iy` the pair of real rows `2v, 2v + 1`) for `ncols`
+    /// right-hand sides stored row by row, as [`SpdFactor::solve_rows_in_place`] does on the real
+    /// form's own factor: `rhs[(2v + k) * ncols + c]` is part `k` of unknown `v` of right-hand side
+    /// `c`. The real form's factor is the realified complex one, so this is the same solve with
+    /// half the factor's memory (one row index and two values per complex entry, against four of
+    /// each) and half the factorization's flops. On a simplicial factor each entry updates a row's
+    /// real and imaginary parts of up to 8 right-hand sides at once; on a supernodal one the
+    /// right-hand sides are gathered for faer's solve.
+    pub fn solve_real_form_rows_in_place(&self, rhs: &mut [f64], ncols: usize) {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        debug_assert!(self.valid);
+        if ncols == 0 {
+            return;
         }
+        let n = rhs.len() / (2 * ncols);
+        let SymbolicCholeskyRaw::Simplicial(l) = self.symbolic.raw() else {
+            let mut z: Vec<c64> = (0..n * ncols)
+                .map(|k| {
+                    let (c, v) = (k / n, k % n);
+                    c64::new(rhs[2 * v * ncols + c], rhs[(2 * v + 1) * ncols + c])
+                })
+                .collect();
+            self.solve_many_in_place(&mut z, ncols);
+            for (k, zk) in z.iter().enumerate() {
+                let (c, v) = (k / n, k % n);
+                rhs[2 * v * ncols + c] = zk.re;
+                rhs[(2 * v + 1) * ncols + c] = zk.im;
+            }
+            return;
+        };
+        simplicial_rows_solve::<c64, 2>(l, &self.numeric, self.symbolic.perm(), rhs, ncols);
+    }
+}
+
+/// An entry of a simplicial factor in the row-wise solve: real, or complex acting on the real form
+/// (a row's `P = 2` parts hold the real and the imaginary parts of its `R` values).
+trait RowEntry: Copy {
+    /// The (real) diagonal entry's value.
+    fn diagonal(self) -> f64;
+    /// `x_i -= l x_j`.
+    fn sub_mul<const R: usize, const P: usize>(self, xi: &mut [[f64; R]; P], xj: &[[f64; R]; P]);
+    /// `acc += conj(l) x_i`.
+    fn add_conj_mul<const R: usize, const P: usize>(
+        self,
+        acc: &mut [[f64; R]; P],
+        xi: &[[f64; R]; P],
+    );
+}
+
+impl RowEntry for f64 {
+    fn diagonal(self) -> f64 {
+        self
+    }
+
+    fn sub_mul<const R: usize, const P: usize>(self, xi: &mut [[f64; R]; P], xj: &[[f64; R]; P]) {
+        for c in 0..R {
+            xi[0][c] -= self * xj[0][c];
+        }
+    }
+
+    fn add_conj_mul<const R: usize, const P: usize>(
+        self,
+        acc: &mut [[f64; R]; P],
+        xi: &[[f64; R]; P],
+    ) {
+        for c in 0..R {
+            acc[0][c] += self * xi[0][c];
+        }
+    }
+}
+
+impl RowEntry for c64 {
+    fn diagonal(self) -> f64 {
+        self.re
+    }
+
+    fn sub_mul<const R: usize, const P: usize>(self, xi: &mut [[f64; R]; P], xj: &[[f64; R]; P]) {
+        for c in 0..R {
+            let (re, im) = (xj[0][c], xj[1][c]);
+            xi[0][c] -= self.re * re - self.im * im;
+            xi[1][c] -= self.im * re + self.re * im;
+        }
+    }
+
+    fn add_conj_mul<const R: usize, const P: usize>(
+        self,
+        acc: &mut [[f64; R]; P],
+        xi: &[[f64; R]; P],
+    ) {
+        for c in 0..R {
+            let (re, im) = (xi[0][c], xi[1][c]);
+            acc[0][c] += self.re * re + self.im * im;
+            acc[1][c] += self.re * im - self.im * re;
+        }
+    }
+}
+
+/// The row-wise solve on a simplicial factor (values `val`, fill-reducing permutation `perm`) of
+/// `ncols` right-hand sides stored row by row, `P` real rows per unknown, in groups of up to 8.
+fn simplicial_rows_solve<T: RowEntry, const P: usize>(
+    l: &faer::sparse::linalg::cholesky::simplicial::SymbolicSimplicialCholesky<usize>,
+    val: &[T],
+    perm: Option<faer::perm::PermRef<'_, usize>>,
+    rhs: &mut [f64],
+    ncols: usize,
+) {
+    let factor = (l.col_ptr(), l.row_idx(), val);
+    let perm = perm.map(|p| p.arrays());
+    let mut first = 0;
+    while first < ncols {
+        let cols = Columns {
+            rhs: &mut *rhs,
+            width: ncols,
+            first,
+            perm,
+        };
+        first += match ncols - first {
+            1 => simplicial_rows_kernel::<T, 1, P>(factor, cols),
+            2 => simplicial_rows_kernel::<T, 2, P>(factor, cols),
+            3 => simplicial_rows_kernel::<T, 3, P>(factor, cols),
+            4 => simplicial_rows_kernel::<T, 4, P>(factor, cols),
+            5 => simplicial_rows_kernel::<T, 5, P>(factor, cols),
+            6 => simplicial_rows_kernel::<T, 6, P>(factor, cols),
+            7 => simplicial_rows_kernel::<T, 7, P>(factor, cols),
+            _ => simplicial_rows_kernel::<T, 8, P>(factor, cols),
+        };
     }
 }
 
@@ -822,14 +939,14 @@ struct Columns<'a> {
     perm: Option<(&'a [usize], &'a [usize])>,
 }
 
-/// `L L^T X = B` in place on `R` columns of a row-major right-hand side, `L` a simplicial factor
-/// in CSC (`col_ptr`, `row_idx`, `val`; each column's diagonal entry first), the columns gathered
-/// in the factor's order and scattered back; returns `R`. The operations are faer's
-/// (`faer::sparse::linalg::triangular_solve`): forward, `x_j *= 1 / l_jj` then `x_i -= l_ij x_j`
-/// down column `j`; backward, `x_j = (x_j - sum l_ij x_i) / l_jj`, the sum taken from the
-/// column's last entry up.
-fn simplicial_rows_solve<const R: usize>(
-    (col_ptr, row_idx, val): (&[usize], &[usize], &[f64]),
+/// `L L^H X = B` in place on `R` columns of a row-major right-hand side (`P` real rows per
+/// unknown), `L` a simplicial factor in CSC (`col_ptr`, `row_idx`, `val`; each column's diagonal
+/// entry first), the columns gathered in the factor's order and scattered back; returns `R`. The
+/// operations are faer's (`faer::sparse::linalg::triangular_solve`): forward, `x_j *= 1 / l_jj`
+/// then `x_i -= l_ij x_j` down column `j`; backward, `x_j = (x_j - sum conj(l_ij) x_i) / l_jj`,
+/// the sum taken from the column's last entry up.
+fn simplicial_rows_kernel<T: RowEntry, const R: usize, const P: usize>(
+    (col_ptr, row_idx, val): (&[usize], &[usize], &[T]),
     cols: Columns<'_>,
 ) -> usize {
     let Columns {
@@ -839,42 +956,43 @@ fn simplicial_rows_solve<const R: usize>(
         perm,
     } = cols;
     let n = col_ptr.len() - 1;
-    let at = |i: usize| i * width + first..i * width + first + R;
-    let mut x: Vec<[f64; R]> = (0..n)
+    let at = |i: usize, k: usize| {
+        let row = (P * i + k) * width + first;
+        row..row + R
+    };
+    let mut x: Vec<[[f64; R]; P]> = (0..n)
         .map(|k| {
             let i = perm.map_or(k, |(fwd, _)| fwd[k]);
-            std::array::from_fn(|c| rhs[at(i)][c])
+            std::array::from_fn(|p| std::array::from_fn(|c| rhs[at(i, p)][c]))
         })
         .collect();
     for j in 0..n {
         let (s, e) = (col_ptr[j], col_ptr[j + 1]);
-        let d = val[s].recip();
-        let xj = x[j].map(|v| v * d);
+        let d = val[s].diagonal().recip();
+        let xj = x[j].map(|part| part.map(|v| v * d));
         x[j] = xj;
         for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]) {
-            let xi = &mut x[i];
-            for c in 0..R {
-                xi[c] -= l * xj[c];
-            }
+            l.sub_mul(&mut x[i], &xj);
         }
     }
     for j in (0..n).rev() {
         let (s, e) = (col_ptr[j], col_ptr[j + 1]);
-        let mut acc = [0.0; R];
+        let mut acc = [[0.0; R]; P];
         for (&i, &l) in row_idx[s + 1..e].iter().zip(&val[s + 1..e]).rev() {
-            let xi = &x[i];
-            for c in 0..R {
-                acc[c] += l * xi[c];
-            }
+            l.add_conj_mul(&mut acc, &x[i]);
         }
-        let d = val[s].recip();
-        for c in 0..R {
-            x[j][c] = (x[j][c] - acc[c]) * d;
+        let d = val[s].diagonal().recip();
+        for (xp, ap) in x[j].iter_mut().zip(&acc) {
+            for c in 0..R {
+                xp[c] = (xp[c] - ap[c]) * d;
+            }
         }
     }
     for i in 0..n {
         let k = perm.map_or(i, |(_, inv)| inv[i]);
-        rhs[at(i)].copy_from_slice(&x[k]);
+        for p in 0..P {
+            rhs[at(i, p)].copy_from_slice(&x[k][p]);
+        }
     }
     R
 }
@@ -1051,6 +1169,82 @@ mod tests {
                             "ncols {ncols}, {k}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_complex_real_form_solve_is_the_real_solve_of_the_realified_matrix() {
+        // A Hermitian connection-Laplacian-like matrix on a 60x60 grid with diagonal links, as a
+        // complex scalar pattern (simplicial, and faer's choice: supernodal) and as its real form
+        // with 2x2 blocks [[a, -b], [b, a]].
+        let side = 60;
+        let n = side * side;
+        let pairs = grid_pairs(side, true);
+        let entry = |k: usize| {
+            let (sn, cs) = (0.3 * k as f64).sin_cos();
+            c64::new(cs, sn) * -(1.0 + 0.1 * (k % 7) as f64)
+        };
+        let diag = |k: usize| 1.2 + 0.1 * (k % 7) as f64;
+        let complex = |simplicial: bool| {
+            let mut b = BlockPatternBuilder::<1>::new(n)
+                .ordering(Ordering::Amd)
+                .simplicial(simplicial);
+            let slots: Vec<_> = pairs
+                .iter()
+                .map(|&(a, c)| b.push_off_diagonal(a, c))
+                .collect();
+            let pat = b.build().unwrap();
+            let mut vals = vec![c64::new(0.0, 0.0); pat.num_slots()];
+            for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+                // Entry (a, c) is `entry(k)`; the slot holds (max, min).
+                vals[slot] += if t { entry(k).conj() } else { entry(k) };
+                vals[pat.diagonal(a)].re += diag(k);
+                vals[pat.diagonal(c)].re += diag(k);
+            }
+            let simplicial_factor = matches!(
+                pat.llt.raw(),
+                faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Simplicial(_)
+            );
+            (pat.factor_hermitian(&vals).unwrap(), simplicial_factor)
+        };
+        let (simp, is_simp) = complex(true);
+        let (auto, auto_simp) = complex(false);
+        assert!(
+            is_simp && !auto_simp,
+            "one simplicial and one supernodal factor"
+        );
+        let mut b = BlockPatternBuilder::<2>::new(n).ordering(Ordering::Amd);
+        let slots: Vec<_> = pairs
+            .iter()
+            .map(|&(a, c)| b.push_off_diagonal(a, c))
+            .collect();
+        let pat = b.build().unwrap();
+        let mut v = pat.values();
+        for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+            let z = entry(k);
+            let m = Matrix2::new(z.re, -z.im, z.im, z.re);
+            v.add(slot, &if t { m.transpose() } else { m });
+            for i in [a, c] {
+                v.add(pat.diagonal(i), &(Matrix2::identity() * diag(k)));
+            }
+        }
+        let real = pat.factor(&v).unwrap();
+        for ncols in [1, 2, 5, 8, 11] {
+            let rhs: Vec<f64> = (0..2 * n * ncols)
+                .map(|k| ((k * 7919) % 1013) as f64 / 1013.0 - 0.5)
+                .collect();
+            let mut want = rhs.clone();
+            real.solve_rows_in_place(&mut want, ncols);
+            for f in [&simp, &auto] {
+                let mut got = rhs.clone();
+                f.solve_real_form_rows_in_place(&mut got, ncols);
+                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        (g - w).abs() <= 1e-11 * w.abs().max(1.0),
+                        "ncols {ncols}, entry {k}: {g} against {w}"
+                    );
                 }
             }
         }

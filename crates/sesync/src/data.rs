@@ -10,8 +10,9 @@
 //! `L(W~tau)^+` is applied through a sparse Cholesky factor of `L + w e_0 e_0^T` (the Laplacian pinned
 //! at vertex 0, which on the range of `V~` gives `L^+` up to a constant that `V~^T` annihilates).
 
+use faer::c64;
 use nalgebra::{Matrix2, Vector2};
-use posegraph::sparse::{BlockPattern, BlockPatternBuilder, ND_MIN_BLOCKS, Ordering, SpdFactor};
+use posegraph::sparse::{BlockPattern, BlockPatternBuilder, Ordering, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use std::sync::OnceLock;
 
@@ -82,17 +83,49 @@ pub fn isotropic_cost(graph: &PoseGraph, poses: &[pudq::Pose2]) -> Result<f64, G
     Ok(f)
 }
 
+/// Vertices from which SE-Sync factors its rotation preconditioner in complex form
+/// ([`SyncData::connection_laplacian_preconditioner`]). Below, the real form: on the published
+/// Grid1000 and M3500 trials the rounded estimates of the two whose relaxations are not tight
+/// (Grid1000_5, M3500_5) depend on the staircase's rounding, and match SE-Sync C++'s (2829.322,
+/// 23285.555) with the real form's; with the complex form's M3500_5 rounds to 23285.569, while
+/// the certified trials move at 1e-15 relative. CPL-Sync takes the complex form at every size.
+pub const COMPLEX_PRECONDITIONER_MIN_VERTICES: usize = 10_000;
+
+/// A preconditioner factor of the staircase's trust-region subproblems.
+pub enum Preconditioner {
+    /// Of a real matrix (Cartan-Sync's `M + delta I`, per-vertex 3x3 blocks).
+    Real(SpdFactor),
+    /// Of a complex Hermitian matrix whose real form is the preconditioner (the rotational
+    /// connection Laplacians of SE-Sync and CPL-Sync, [`SyncData::connection_laplacian_factor`]).
+    Complex(SpdFactor<c64>),
+}
+
+impl Preconditioner {
+    /// Solves with the (real form of the) matrix for `ncols` right-hand sides stored row by row
+    /// (`rhs[row * ncols + c]`; see [`SpdFactor::solve_rows_in_place`]).
+    pub fn solve_rows_in_place(&self, rhs: &mut [f64], ncols: usize) {
+        match self {
+            Preconditioner::Real(f) => f.solve_rows_in_place(rhs, ncols),
+            Preconditioner::Complex(f) => f.solve_real_form_rows_in_place(rhs, ncols),
+        }
+    }
+}
+
 /// The problem data and the cached Laplacian factorization.
 pub struct SyncData {
     /// Number of poses.
     pub n: usize,
     /// The isotropic measurements.
     pub edges: Vec<IsoEdge>,
+    /// The scalar pattern of the graph (one entry per vertex and per edge), on which the
+    /// translation Laplacian and the complex connection Laplacians are factored.
+    pattern1: EdgePattern<1>,
     /// Pinned translation Laplacian `L(W~tau) + w e_0 e_0^T`, factored.
     lap_factor: SpdFactor,
     /// Per-vertex 3x3 block pattern `(t_i, R_i)` of `M`-based matrices, built on first use.
     pattern3: OnceLock<Result<EdgePattern<3>, String>>,
-    /// Per-vertex 2x2 block pattern of the rotational connection Laplacian, built on first use.
+    /// Per-vertex 2x2 block pattern of the rotational connection Laplacian in real form, built on
+    /// first use.
     pattern2: OnceLock<Result<EdgePattern<2>, String>>,
     /// Weight `w` pinning vertex 0's translation.
     pub pin: f64,
@@ -119,23 +152,22 @@ impl SyncData {
         }
         let pin = edges.iter().map(|e| e.tau).sum::<f64>() / edges.len() as f64;
         // Translation Laplacian pinned at vertex 0.
-        let mut b1 = BlockPatternBuilder::<1>::new(n).ordering(Ordering::AutoScalarAmd);
-        let slots1: Vec<(usize, bool)> = edges
-            .iter()
-            .map(|e| b1.push_off_diagonal(e.i, e.j))
-            .collect();
-        let p1 = b1.build().map_err(GraphError::LinearAlgebra)?;
-        let mut v1 = p1.values();
+        let pattern1 = EdgePattern::<1>::new(n, &edges, false)?;
+        let mut v1 = pattern1.pattern.values();
         v1.add(0, &nalgebra::Matrix1::new(pin));
-        for (e, &(slot, _)) in edges.iter().zip(&slots1) {
+        for (e, &(slot, _)) in edges.iter().zip(&pattern1.slots) {
             v1.add(e.i, &nalgebra::Matrix1::new(e.tau));
             v1.add(e.j, &nalgebra::Matrix1::new(e.tau));
             v1.add(slot, &nalgebra::Matrix1::new(-e.tau));
         }
-        let lap_factor = p1.factor(&v1).map_err(GraphError::LinearAlgebra)?;
+        let lap_factor = pattern1
+            .pattern
+            .factor(&v1)
+            .map_err(GraphError::LinearAlgebra)?;
         Ok(SyncData {
             n,
             edges,
+            pattern1,
             lap_factor,
             pattern3: OnceLock::new(),
             pattern2: OnceLock::new(),
@@ -151,20 +183,70 @@ impl SyncData {
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
     }
 
-    /// The 2x2-block pattern over the rotations (built on first use). Simplicial below
-    /// [`ND_MIN_BLOCKS`] vertices: the preconditioners factored on it are solved at every tCG step,
-    /// which a simplicial factor does faster ([`SpdFactor::solve_rows_in_place`]; SE-Sync on
-    /// city10000_1 1.19 -> 1.04 s, medians of 6 interleaved runs), while on larger maps the
-    /// supernodal factorization's speed wins (10^5-pose city: 13.9 s supernodal, 18.5 s
-    /// simplicial).
+    /// The 2x2-block pattern over the rotations (built on first use), simplicial: the real-form
+    /// preconditioners factored on it (below [`COMPLEX_PRECONDITIONER_MIN_VERTICES`], so below
+    /// `ND_MIN_BLOCKS`) are solved at every tCG step, which a simplicial factor does faster
+    /// ([`SpdFactor::solve_rows_in_place`]; SE-Sync on city10000_1 1.19 -> 1.04 s, medians of 6
+    /// interleaved runs).
     pub fn pattern2(&self) -> Result<&EdgePattern<2>, GraphError> {
         self.pattern2
-            .get_or_init(|| {
-                EdgePattern::new(self.n, &self.edges, self.n < ND_MIN_BLOCKS)
-                    .map_err(|e| e.to_string())
-            })
+            .get_or_init(|| EdgePattern::new(self.n, &self.edges, true).map_err(|e| e.to_string()))
             .as_ref()
             .map_err(|e| GraphError::LinearAlgebra(e.clone()))
+    }
+
+    /// The factor of the rotational connection Laplacian with 2x2 blocks `w kappa I` (diagonal,
+    /// per edge at both ends) and `-w kappa R~` at `(i, j)` (`-w kappa R~^T` with `conj`), plus
+    /// `delta I`: the preconditioner of SE-Sync (`w = 1`) and CPL-Sync (`w = 2`, `conj`).
+    ///
+    /// With `complex`, it is factored as the complex Hermitian matrix whose real form it is
+    /// (`R~ = e^(i theta)`, each entry `a + ib` the block `[[a, -b], [b, a]]`), on the graph's
+    /// scalar pattern: the real form's Cholesky factor is the realified complex one, so the same
+    /// preconditioner with half the factorization's flops and a factor of 24 instead of 64 bytes
+    /// per block (SE-Sync on city10000_1: 5.26e9 -> 4.57e9 instructions). Otherwise on the real
+    /// 2x2-block pattern ([`SyncData::pattern2`]).
+    pub fn connection_laplacian_preconditioner(
+        &self,
+        w: f64,
+        conj: bool,
+        delta: f64,
+        complex: bool,
+    ) -> Result<Preconditioner, GraphError> {
+        if complex {
+            let p = &self.pattern1;
+            let mut vals = vec![c64::new(0.0, 0.0); p.pattern.num_slots()];
+            for i in 0..self.n {
+                vals[p.pattern.diagonal(i)].re += delta;
+            }
+            for (e, &(slot, transposed)) in self.edges.iter().zip(&p.slots) {
+                let k = w * e.kappa;
+                vals[p.pattern.diagonal(e.i)].re += k;
+                vals[p.pattern.diagonal(e.j)].re += k;
+                // Entry (i, j) is -k c (c = e^(i theta) or its conjugate); the slot holds entry
+                // (j, i), the conjugate, when transposed.
+                let c = c64::new(e.rot[(0, 0)], e.rot[(1, 0)]);
+                let c = if conj { c.conj() } else { c };
+                vals[slot] -= k * if transposed { c.conj() } else { c };
+            }
+            let f = p.pattern.factor_hermitian(&vals);
+            return Ok(Preconditioner::Complex(
+                f.map_err(GraphError::LinearAlgebra)?,
+            ));
+        }
+        let p2 = self.pattern2()?;
+        let mut v = p2.pattern.values();
+        for (e, &(slot, transposed)) in self.edges.iter().zip(&p2.slots) {
+            let k = w * e.kappa;
+            v.add(e.i, &(Matrix2::identity() * k));
+            v.add(e.j, &(Matrix2::identity() * k));
+            let b = -k * if conj { e.rot.transpose() } else { e.rot };
+            v.add(slot, &if transposed { b.transpose() } else { b });
+        }
+        for i in 0..self.n {
+            v.add(i, &(Matrix2::identity() * delta));
+        }
+        let f = p2.pattern.factor(&v).map_err(GraphError::LinearAlgebra)?;
+        Ok(Preconditioner::Real(f))
     }
 
     /// Solves `(L(W~tau) + w e_0 e_0^T) s = b` in place.

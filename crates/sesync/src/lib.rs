@@ -39,11 +39,10 @@ pub mod data;
 pub mod problem;
 pub mod sdp;
 
-pub use data::{SyncData, isotropic_cost, isotropic_weights};
+pub use data::{Preconditioner, SyncData, isotropic_cost, isotropic_weights};
 pub use problem::{Formulation, StiefelProblem};
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
-use posegraph::sparse::SpdFactor;
 use posegraph::{GraphError, PoseGraph};
 use pudq::Pose2;
 use std::time::Instant;
@@ -221,23 +220,19 @@ pub struct SyncResult {
     pub time: TimeSplit,
 }
 
-/// The preconditioner factor of SE-Sync's `RegularizedCholesky` option.
-pub(crate) fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFactor, GraphError> {
+/// The preconditioner factor of SE-Sync's `RegularizedCholesky` option: `L(G~rho) + delta I`
+/// (simplified form; [`SyncData::connection_laplacian_preconditioner`], in complex form from
+/// [`data::COMPLEX_PRECONDITIONER_MIN_VERTICES`] vertices) or
+/// `M + delta I` (explicit form), `delta = lambda_max / 1e6`.
+pub(crate) fn preconditioner(
+    data: &SyncData,
+    form: Formulation,
+) -> Result<Preconditioner, GraphError> {
     match form {
         Formulation::Simplified => {
             let delta = data.lambda_max_bound(true) / 1e6;
-            let p2 = data.pattern2()?;
-            let mut v = p2.pattern.values();
-            for (e, &(slot, transposed)) in data.edges.iter().zip(&p2.slots) {
-                v.add(e.i, &(Matrix2::identity() * e.kappa));
-                v.add(e.j, &(Matrix2::identity() * e.kappa));
-                let b = -e.kappa * e.rot;
-                v.add(slot, &if transposed { b.transpose() } else { b });
-            }
-            for i in 0..data.n {
-                v.add(i, &(Matrix2::identity() * delta));
-            }
-            p2.pattern.factor(&v).map_err(GraphError::LinearAlgebra)
+            let complex = data.n >= data::COMPLEX_PRECONDITIONER_MIN_VERTICES;
+            data.connection_laplacian_preconditioner(1.0, false, delta, complex)
         }
         Formulation::Explicit => {
             let delta = data.lambda_max_bound(false) / 1e6;
@@ -252,7 +247,8 @@ pub(crate) fn preconditioner(data: &SyncData, form: Formulation) -> Result<SpdFa
             for i in 0..data.n {
                 v.add(i, &(nalgebra::Matrix3::identity() * delta));
             }
-            p3.pattern.factor(&v).map_err(GraphError::LinearAlgebra)
+            let f = p3.pattern.factor(&v).map_err(GraphError::LinearAlgebra)?;
+            Ok(Preconditioner::Real(f))
         }
     }
 }
@@ -554,7 +550,7 @@ pub(crate) fn finish_estimate(
     rotations: Vec<Matrix2<f64>>,
     settings: &SyncSettings,
     rs: &rtr::Settings,
-    precon: Option<&SpdFactor>,
+    precon: Option<&Preconditioner>,
 ) -> Result<Finished, SyncError> {
     let translations = data.recover_translations(&rotations);
     let rounded_cost = data.pose_cost(&rotations, &translations);
@@ -603,7 +599,7 @@ fn polish(
     data: &SyncData,
     rotations: &[Matrix2<f64>],
     rs: &rtr::Settings,
-    precon: Option<&SpdFactor>,
+    precon: Option<&Preconditioner>,
 ) -> Result<Option<Polished>, SyncError> {
     let poses: Vec<Pose2> = rotations
         .iter()
@@ -702,7 +698,7 @@ fn escape(
     r: usize,
     cert: &certify::Certificate,
     grad_tol: f64,
-    precon: Option<&SpdFactor>,
+    precon: Option<&Preconditioner>,
 ) -> Option<Vec<f64>> {
     if !cert.lambda_min.is_finite() || cert.lambda_min >= 0.0 {
         return None;

@@ -9,9 +9,9 @@
 //! `P_Y(2 Ydot S - [Ydot_i sym(Y_i^T (2 Y S)_i)]_i)` (Weingarten correction); retraction: polar
 //! factor of `Y_i + V_i` on rotation blocks, addition on translations.
 
+use crate::data::Preconditioner;
 use crate::data::SyncData;
 use nalgebra::{Matrix2, SymmetricEigen};
-use posegraph::sparse::SpdFactor;
 
 /// Which relaxation is optimized.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,7 +30,7 @@ pub struct StiefelProblem<'a> {
     /// Cached at the last linearization: the point and `sym(Y_i^T (2 Y S)_i)` per vertex.
     y: Vec<f64>,
     sym: Vec<Matrix2<f64>>,
-    precon: Option<&'a SpdFactor>,
+    precon: Option<&'a Preconditioner>,
     scratch: std::cell::RefCell<Vec<f64>>,
 }
 
@@ -41,7 +41,7 @@ impl<'a> StiefelProblem<'a> {
         data: &'a SyncData,
         form: Formulation,
         r: usize,
-        precon: Option<&'a SpdFactor>,
+        precon: Option<&'a Preconditioner>,
     ) -> Self {
         StiefelProblem {
             data,

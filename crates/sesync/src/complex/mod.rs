@@ -90,7 +90,7 @@ fn escape(
     r: usize,
     eigvec: &[f64],
     grad_tol: f64,
-    precon: Option<&posegraph::sparse::SpdFactor>,
+    precon: Option<&crate::data::Preconditioner>,
 ) -> Option<Vec<f64>> {
     let y_plus = add_row(y, r);
     let mut p = ComplexProblem::new(data, r + 1, precon);

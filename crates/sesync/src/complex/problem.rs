@@ -14,10 +14,10 @@
 //! `v_i - Re<y_i, v_i> y_i`; the Hessian adds the Weingarten term `- Re<y_i, egrad_i> v_i`; the
 //! retraction normalizes each column.
 
+use crate::data::Preconditioner;
 use crate::data::SyncData;
 use nalgebra::Complex;
 use posegraph::GraphError;
-use posegraph::sparse::SpdFactor;
 
 type C = Complex<f64>;
 
@@ -84,33 +84,20 @@ fn re_dot(y: &[f64], v: &[f64], i: usize, r: usize) -> f64 {
         .sum()
 }
 
-/// The factor of the complex connection Laplacian `L_c + delta I` (real form, 2x2 blocks
-/// `[[Re, -Im], [Im, Re]]`), the preconditioner: the complex counterpart of SE-Sync's
-/// regularized-Cholesky option.
-pub fn preconditioner(data: &SyncData) -> Result<SpdFactor, GraphError> {
+/// The factor of the complex connection Laplacian `L_c + delta I`, the preconditioner: the
+/// complex counterpart of SE-Sync's regularized-Cholesky option.
+pub fn preconditioner(data: &SyncData) -> Result<Preconditioner, GraphError> {
     let delta = data.lambda_max_bound(true) / 1e6;
-    let p2 = data.pattern2()?;
-    let mut v = p2.pattern.values();
-    for (e, &(slot, transposed)) in data.edges.iter().zip(&p2.slots) {
-        let k2 = 2.0 * e.kappa;
-        v.add(e.i, &(nalgebra::Matrix2::identity() * k2));
-        v.add(e.j, &(nalgebra::Matrix2::identity() * k2));
-        // Block (i, j) of the Hessian of 2 kappa |z_j - r z_i|^2 is -2 kappa conj(r), whose real
-        // form is -2 kappa R^T.
-        let bij = -k2 * e.rot.transpose();
-        v.add(slot, &if transposed { bij.transpose() } else { bij });
-    }
-    for i in 0..data.n {
-        v.add(i, &(nalgebra::Matrix2::identity() * delta));
-    }
-    p2.pattern.factor(&v).map_err(GraphError::LinearAlgebra)
+    // Block (i, j) of the Hessian of 2 kappa |z_j - r z_i|^2 is -2 kappa conj(r), whose real form
+    // is -2 kappa R~^T.
+    data.connection_laplacian_preconditioner(2.0, true, delta, true)
 }
 
 /// The complex Burer-Monteiro problem at complex rank `r`.
 pub struct ComplexProblem<'a> {
     pub(crate) data: &'a SyncData,
     pub(crate) r: usize,
-    precon: Option<&'a SpdFactor>,
+    precon: Option<&'a Preconditioner>,
     /// Cached at the last linearization: the point and `Re<y_i, egrad_i>` per vertex.
     y: Vec<f64>,
     mult: Vec<f64>,
@@ -119,7 +106,7 @@ pub struct ComplexProblem<'a> {
 
 impl<'a> ComplexProblem<'a> {
     /// The problem at complex rank `r`, with an optional [`preconditioner`] factor.
-    pub fn new(data: &'a SyncData, r: usize, precon: Option<&'a SpdFactor>) -> Self {
+    pub fn new(data: &'a SyncData, r: usize, precon: Option<&'a Preconditioner>) -> Self {
         ComplexProblem {
             data,
             r,
