@@ -77,6 +77,17 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // Built for x86-64-v3 (`.cargo/config.toml`): refuse, with the fix, on a CPU without it rather
+    // than die of an illegal instruction somewhere later.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    if !(std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"))
+    {
+        eprintln!(
+            "error: this pgo was built for x86-64-v3 (AVX2 and FMA), which this CPU lacks; rebuild \
+             with RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release"
+        );
+        return ExitCode::from(2);
+    }
     keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
