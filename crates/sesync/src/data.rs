@@ -96,7 +96,8 @@ pub enum Preconditioner {
     /// Of a real matrix (Cartan-Sync's `M + delta I`, per-vertex 3x3 blocks).
     Real(SpdFactor),
     /// Of a complex Hermitian matrix whose real form is the preconditioner (the rotational
-    /// connection Laplacians of SE-Sync and CPL-Sync, [`SyncData::connection_laplacian_factor`]).
+    /// connection Laplacians of SE-Sync and CPL-Sync,
+    /// [`SyncData::connection_laplacian_preconditioner`]).
     Complex(SpdFactor<c64>),
 }
 
@@ -197,7 +198,8 @@ impl SyncData {
 
     /// The factor of the rotational connection Laplacian with 2x2 blocks `w kappa I` (diagonal,
     /// per edge at both ends) and `-w kappa R~` at `(i, j)` (`-w kappa R~^T` with `conj`), plus
-    /// `delta I`: the preconditioner of SE-Sync (`w = 1`) and CPL-Sync (`w = 2`, `conj`).
+    /// `delta I` with SE-Sync's `delta = lambda_max / 1e6` ([`SyncData::lambda_max_bound`]): the
+    /// preconditioner of SE-Sync (`w = 1`) and CPL-Sync (`w = 2`, `conj`).
     ///
     /// With `complex`, it is factored as the complex Hermitian matrix whose real form it is
     /// (`R~ = e^(i theta)`, each entry `a + ib` the block `[[a, -b], [b, a]]`), on the graph's
@@ -209,9 +211,9 @@ impl SyncData {
         &self,
         w: f64,
         conj: bool,
-        delta: f64,
         complex: bool,
     ) -> Result<Preconditioner, GraphError> {
+        let delta = self.lambda_max_bound(true) / 1e6;
         if complex {
             let p = &self.pattern1;
             let mut vals = vec![c64::new(0.0, 0.0); p.pattern.num_slots()];

@@ -230,9 +230,8 @@ pub(crate) fn preconditioner(
 ) -> Result<Preconditioner, GraphError> {
     match form {
         Formulation::Simplified => {
-            let delta = data.lambda_max_bound(true) / 1e6;
             let complex = data.n >= data::COMPLEX_PRECONDITIONER_MIN_VERTICES;
-            data.connection_laplacian_preconditioner(1.0, false, delta, complex)
+            data.connection_laplacian_preconditioner(1.0, false, complex)
         }
         Formulation::Explicit => {
             let delta = data.lambda_max_bound(false) / 1e6;

@@ -87,10 +87,9 @@ fn re_dot(y: &[f64], v: &[f64], i: usize, r: usize) -> f64 {
 /// The factor of the complex connection Laplacian `L_c + delta I`, the preconditioner: the
 /// complex counterpart of SE-Sync's regularized-Cholesky option.
 pub fn preconditioner(data: &SyncData) -> Result<Preconditioner, GraphError> {
-    let delta = data.lambda_max_bound(true) / 1e6;
     // Block (i, j) of the Hessian of 2 kappa |z_j - r z_i|^2 is -2 kappa conj(r), whose real form
     // is -2 kappa R~^T.
-    data.connection_laplacian_preconditioner(2.0, true, delta, true)
+    data.connection_laplacian_preconditioner(2.0, true, true)
 }
 
 /// The complex Burer-Monteiro problem at complex rank `r`.
