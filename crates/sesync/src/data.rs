@@ -88,7 +88,8 @@ pub fn isotropic_cost(graph: &PoseGraph, poses: &[pudq::Pose2]) -> Result<f64, G
 /// Grid1000 and M3500 trials the rounded estimates of the two whose relaxations are not tight
 /// (Grid1000_5, M3500_5) depend on the staircase's rounding, and match SE-Sync C++'s (2829.322,
 /// 23285.555) with the real form's; with the complex form's M3500_5 rounds to 23285.569, while
-/// the certified trials move at 1e-15 relative. CPL-Sync takes the complex form at every size.
+/// the other noisy trials' costs move by at most 2e-12 relative. CPL-Sync takes the complex form
+/// at every size.
 pub const COMPLEX_PRECONDITIONER_MIN_VERTICES: usize = 10_000;
 
 /// A preconditioner factor of the staircase's trust-region subproblems.
