@@ -1022,6 +1022,58 @@ mod tests {
         pairs
     }
 
+    /// Entry `k` of the test connection Laplacians (one per pair of [`grid_pairs`], diagonal
+    /// links included): `-(1 + 0.1 (k mod 7)) e^(0.3 k i)`, with [`grid_diagonal`] added at
+    /// both of its ends.
+    fn grid_entry(k: usize) -> c64 {
+        let (sn, cs) = (0.3 * k as f64).sin_cos();
+        c64::new(cs, sn) * -(1.0 + 0.1 * (k % 7) as f64)
+    }
+
+    fn grid_diagonal(k: usize) -> f64 {
+        1.2 + 0.1 * (k % 7) as f64
+    }
+
+    fn is_simplicial<const B: usize>(pat: &BlockPattern<B>) -> bool {
+        matches!(
+            pat.llt.raw(),
+            faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Simplicial(_)
+        )
+    }
+
+    /// Pairs, their pattern, and each pair's slot.
+    type GridPattern<const B: usize> = (Vec<(usize, usize)>, BlockPattern<B>, Vec<(usize, bool)>);
+
+    /// The AMD-ordered pattern of [`grid_pairs`] (diagonal links included) with `B x B` blocks.
+    fn grid_pattern<const B: usize>(side: usize, simplicial: bool) -> GridPattern<B> {
+        let pairs = grid_pairs(side, true);
+        let mut b = BlockPatternBuilder::<B>::new(side * side)
+            .ordering(Ordering::Amd)
+            .simplicial(simplicial);
+        let slots = pairs
+            .iter()
+            .map(|&(a, c)| b.push_off_diagonal(a, c))
+            .collect();
+        (pairs, b.build().unwrap(), slots)
+    }
+
+    /// The real form (2x2 blocks `[[a, -b], [b, a]]`) of the connection Laplacian of a
+    /// `side x side` grid with diagonal links ([`grid_entry`]), factored (forced simplicial, or
+    /// faer's choice), and whether the factor is simplicial.
+    fn grid_connection_laplacian(side: usize, simplicial: bool) -> (SpdFactor, bool) {
+        let (pairs, pat, slots) = grid_pattern::<2>(side, simplicial);
+        let mut v = pat.values();
+        for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+            let z = grid_entry(k);
+            let m = Matrix2::new(z.re, -z.im, z.im, z.re);
+            v.add(slot, &if t { m.transpose() } else { m });
+            for i in [a, c] {
+                v.add(pat.diagonal(i), &(Matrix2::identity() * grid_diagonal(k)));
+            }
+        }
+        (pat.factor(&v).unwrap(), is_simplicial(&pat))
+    }
+
     #[test]
     fn bandwidth_ordering_is_a_permutation_that_narrows_a_shuffled_grid() {
         // A 30x30 grid under a scrambled numbering, plus a separate 3-block path and an isolated
@@ -1105,40 +1157,12 @@ mod tests {
 
     #[test]
     fn a_row_wise_solve_is_the_column_wise_solve_bit_for_bit_on_a_simplicial_factor() {
-        // A 30x30 grid of 2x2 blocks with diagonal links (an SPD connection-Laplacian-like matrix),
-        // factored simplicial (the row-wise kernel) and by faer's choice (supernodal here).
+        // A 30x30 grid's connection Laplacian, factored simplicial (the row-wise kernel) and by
+        // faer's choice (supernodal here).
         let side = 30;
         let n = side * side;
-        let pairs = grid_pairs(side, true);
-        let factor = |simplicial: bool| {
-            let mut b = BlockPatternBuilder::<2>::new(n)
-                .ordering(Ordering::Amd)
-                .simplicial(simplicial);
-            let slots: Vec<_> = pairs
-                .iter()
-                .map(|&(a, c)| b.push_off_diagonal(a, c))
-                .collect();
-            let pat = b.build().unwrap();
-            let mut v = pat.values();
-            for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
-                let (sn, cs) = (0.3 * k as f64).sin_cos();
-                let m = Matrix2::new(cs, -sn, sn, cs) * -(1.0 + 0.1 * (k % 7) as f64);
-                v.add(slot, &if t { m.transpose() } else { m });
-                for i in [a, c] {
-                    v.add(
-                        pat.diagonal(i),
-                        &(Matrix2::identity() * (1.2 + 0.1 * (k % 7) as f64)),
-                    );
-                }
-            }
-            let simplicial_factor = matches!(
-                pat.llt.raw(),
-                faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Simplicial(_)
-            );
-            (pat.factor(&v).unwrap(), simplicial_factor)
-        };
-        let (simp, is_simp) = factor(true);
-        let (auto, auto_simp) = factor(false);
+        let (simp, is_simp) = grid_connection_laplacian(side, true);
+        let (auto, auto_simp) = grid_connection_laplacian(side, false);
         assert!(
             is_simp && !auto_simp,
             "one simplicial and one supernodal factor"
@@ -1181,33 +1205,17 @@ mod tests {
         // with 2x2 blocks [[a, -b], [b, a]].
         let side = 60;
         let n = side * side;
-        let pairs = grid_pairs(side, true);
-        let entry = |k: usize| {
-            let (sn, cs) = (0.3 * k as f64).sin_cos();
-            c64::new(cs, sn) * -(1.0 + 0.1 * (k % 7) as f64)
-        };
-        let diag = |k: usize| 1.2 + 0.1 * (k % 7) as f64;
         let complex = |simplicial: bool| {
-            let mut b = BlockPatternBuilder::<1>::new(n)
-                .ordering(Ordering::Amd)
-                .simplicial(simplicial);
-            let slots: Vec<_> = pairs
-                .iter()
-                .map(|&(a, c)| b.push_off_diagonal(a, c))
-                .collect();
-            let pat = b.build().unwrap();
+            let (pairs, pat, slots) = grid_pattern::<1>(side, simplicial);
             let mut vals = vec![c64::new(0.0, 0.0); pat.num_slots()];
             for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
-                // Entry (a, c) is `entry(k)`; the slot holds (max, min).
-                vals[slot] += if t { entry(k).conj() } else { entry(k) };
-                vals[pat.diagonal(a)].re += diag(k);
-                vals[pat.diagonal(c)].re += diag(k);
+                // Entry (a, c) is `grid_entry(k)`; the slot holds (max, min).
+                let z = grid_entry(k);
+                vals[slot] += if t { z.conj() } else { z };
+                vals[pat.diagonal(a)].re += grid_diagonal(k);
+                vals[pat.diagonal(c)].re += grid_diagonal(k);
             }
-            let simplicial_factor = matches!(
-                pat.llt.raw(),
-                faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Simplicial(_)
-            );
-            (pat.factor_hermitian(&vals).unwrap(), simplicial_factor)
+            (pat.factor_hermitian(&vals).unwrap(), is_simplicial(&pat))
         };
         let (simp, is_simp) = complex(true);
         let (auto, auto_simp) = complex(false);
@@ -1215,22 +1223,7 @@ mod tests {
             is_simp && !auto_simp,
             "one simplicial and one supernodal factor"
         );
-        let mut b = BlockPatternBuilder::<2>::new(n).ordering(Ordering::Amd);
-        let slots: Vec<_> = pairs
-            .iter()
-            .map(|&(a, c)| b.push_off_diagonal(a, c))
-            .collect();
-        let pat = b.build().unwrap();
-        let mut v = pat.values();
-        for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
-            let z = entry(k);
-            let m = Matrix2::new(z.re, -z.im, z.im, z.re);
-            v.add(slot, &if t { m.transpose() } else { m });
-            for i in [a, c] {
-                v.add(pat.diagonal(i), &(Matrix2::identity() * diag(k)));
-            }
-        }
-        let real = pat.factor(&v).unwrap();
+        let (real, _) = grid_connection_laplacian(side, false);
         for ncols in [1, 2, 5, 8, 11] {
             let rhs: Vec<f64> = (0..2 * n * ncols)
                 .map(|k| ((k * 7919) % 1013) as f64 / 1013.0 - 0.5)
