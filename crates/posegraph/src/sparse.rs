@@ -799,6 +799,94 @@ impl SpdFactor<f64> {
     }
 }
 
+impl SpdFactor<f64> {
+    /// [`SpdFactor::solve_in_place`] for one right-hand side. On a supernodal factor by plain loops
+    /// over each supernode (its dense triangle column by column, its rows below as one product
+    /// summed into a contiguous buffer, then scattered forward or gathered backward), without
+    /// faer's dispatch to small dense kernels per supernode: city10000_1's Gauss-Newton factor has
+    /// 3,821 supernodes of 7.9 columns on average. The same sums in another order, so the result
+    /// differs from faer's in the rounding. A simplicial factor takes faer's solve.
+    pub fn solve_one_in_place(&self, rhs: &mut [f64]) {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        debug_assert!(self.valid);
+        let SymbolicCholeskyRaw::Supernodal(l) = self.symbolic.raw() else {
+            return self.solve_in_place(rhs);
+        };
+        let perm = self.symbolic.perm().map(|p| p.arrays());
+        let mut x: Vec<f64> = match perm {
+            Some((fwd, _)) => fwd.iter().map(|&i| rhs[i]).collect(),
+            None => rhs.to_vec(),
+        };
+        supernodal_solve(l, &self.numeric, &mut x);
+        match perm {
+            Some((_, inv)) => rhs.iter_mut().zip(inv).for_each(|(r, &k)| *r = x[k]),
+            None => rhs.copy_from_slice(&x),
+        }
+    }
+}
+
+/// `L L^T x = b` in place for one right-hand side, `L` supernodal with values `vals` (each
+/// supernode column-major: its columns' diagonal block, then the rows of its pattern).
+fn supernodal_solve(
+    l: &faer::sparse::linalg::cholesky::supernodal::SymbolicSupernodalCholesky<usize>,
+    vals: &[f64],
+    x: &mut [f64],
+) {
+    let (begin, end) = (l.supernode_begin(), l.supernode_end());
+    let (row_ptr, rows, val_ptr) = (l.col_ptr_for_row_idx(), l.row_idx(), l.col_ptr_for_val());
+    let widest = (0..l.n_supernodes())
+        .map(|s| row_ptr[s + 1] - row_ptr[s])
+        .max()
+        .unwrap_or(0);
+    let mut tmp = vec![0.0; widest];
+    // Supernode s: columns begin..end, `below` its pattern, `ls` its (w + r) x w values.
+    let node = |s: usize| {
+        let (b, w) = (begin[s], end[s] - begin[s]);
+        let below = &rows[row_ptr[s]..row_ptr[s + 1]];
+        (b, w, below, &vals[val_ptr[s]..val_ptr[s + 1]])
+    };
+    for s in 0..l.n_supernodes() {
+        let (b, w, below, ls) = node(s);
+        let h = w + below.len();
+        let (top, tmp) = (&mut x[b..b + w], &mut tmp[..below.len()]);
+        tmp.iter_mut().for_each(|t| *t = 0.0);
+        for j in 0..w {
+            let col = &ls[j * h..(j + 1) * h];
+            let xj = top[j] / col[j];
+            top[j] = xj;
+            for i in j + 1..w {
+                top[i] -= col[i] * xj;
+            }
+            for (t, &v) in tmp.iter_mut().zip(&col[w..]) {
+                *t += v * xj;
+            }
+        }
+        for (&i, &t) in below.iter().zip(tmp.iter()) {
+            x[i] -= t;
+        }
+    }
+    for s in (0..l.n_supernodes()).rev() {
+        let (b, w, below, ls) = node(s);
+        let h = w + below.len();
+        let tmp = &mut tmp[..below.len()];
+        for (t, &i) in tmp.iter_mut().zip(below) {
+            *t = x[i];
+        }
+        let top = &mut x[b..b + w];
+        for j in (0..w).rev() {
+            let col = &ls[j * h..(j + 1) * h];
+            let mut sum = top[j];
+            for (&v, &t) in col[w..].iter().zip(tmp.iter()) {
+                sum -= v * t;
+            }
+            for i in j + 1..w {
+                sum -= col[i] * top[i];
+            }
+            top[j] = sum / col[j];
+        }
+    }
+}
+
 impl SpdFactor<c64> {
     /// Solves the real form of this complex Hermitian system (each entry `a + ib` the 2x2 block
     /// `[[a, -b], [b, a]]`, each unknown `x + iy` the pair of real rows `2v, 2v + 1`) for `ncols`
@@ -1194,6 +1282,30 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_one_right_hand_side_supernodal_solve_is_the_factor_solve() {
+        // A 40x40 grid's connection Laplacian (faer's choice of factor: supernodal, AMD-permuted)
+        // and a forced simplicial one, which takes faer's solve.
+        for simplicial in [false, true] {
+            let (f, is_simp) = grid_connection_laplacian(40, simplicial);
+            assert_eq!(is_simp, simplicial);
+            let n = 2 * 40 * 40;
+            let b: Vec<f64> = (0..n).map(|k| (0.37 * k as f64).sin() + 0.1).collect();
+            let (mut faer_x, mut ours) = (b.clone(), b.clone());
+            f.solve_in_place(&mut faer_x);
+            f.solve_one_in_place(&mut ours);
+            let scale = faer_x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = faer_x
+                .iter()
+                .zip(&ours)
+                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+            assert!(scale > 0.0 && err <= 1e-12 * scale, "{err:e} of {scale:e}");
+            if simplicial {
+                assert_eq!(faer_x, ours);
             }
         }
     }

@@ -497,7 +497,7 @@ impl rtr::Problem for PudqPgo {
         match (&self.preconditioner, &self.factor, &self.amg) {
             (Preconditioner::Cholesky, Some(f), _) if f.is_valid() => {
                 out.copy_from_slice(r);
-                f.solve_in_place(out);
+                f.solve_one_in_place(out);
             }
             (Preconditioner::None, _, _) => out.copy_from_slice(r),
             (Preconditioner::Amg, _, Some(h)) => h.vcycle(r, out),
