@@ -160,8 +160,8 @@ fn rot(theta: f64) -> Matrix2<f64> {
 /// From [`ND_MIN_BLOCKS`] free vertices (where the orderings are nested dissection) the same
 /// problem is solved with `u_v` as a complex number, `sum kappa_ij |u_j - e^(i theta_ij) u_i|^2`:
 /// every block of its 2x2-block normal equations is a scaled rotation, so the Hermitian scalar
-/// system is the same one at half the factorization's flops. Below [`COMPLEX_CHORDAL_MIN_VERTICES`]
-/// vertices the 2x2 form is kept: SE-Sync's rounded estimates on the published trials depend on the rounding of this initialization (see
+/// system is the same one at half the factorization's flops. Below, the 2x2 form is kept: SE-Sync's
+/// rounded estimates on the published trials depend on the rounding of this initialization (see
 /// [`Ordering::AutoScalarAmd`]).
 ///
 /// Translations: with the rotations fixed, `sum (t_j - t_i - R_i t_ij)^T W_ij (t_j - t_i - R_i t_ij)`
@@ -176,43 +176,32 @@ fn rot(theta: f64) -> Matrix2<f64> {
 /// it takes the same 18 iterations (75 tCG steps against 72); at 10^5 1.57 -> 1.21 s, 11 iterations
 /// either way (49 tCG steps against 45).
 ///
-/// From [`COMPLEX_CHORDAL_MIN_VERTICES`] vertices up to the large-map form, the rotations are
-/// solved in complex form and the translations with the information's 2x2 weights, both in the
-/// block graph's ordering, which the solvers' own patterns then reuse (no scalar AMD of the 2x2
-/// pattern): [`Form::Medium`].
+/// The 2x2 form's pattern is ordered by faer's AMD of its scalar pattern below
+/// [`BLOCK_ORDERED_CHORDAL_MIN_VERTICES`] vertices (see [`Ordering::AutoScalarAmd`]), and from there
+/// in the block graph's ordering, which the solvers' own patterns of the same graph then reuse.
 pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphError> {
     let n = graph.num_vertices();
-    let form = if n > ND_MIN_BLOCKS {
-        Form::Large
-    } else if n >= COMPLEX_CHORDAL_MIN_VERTICES {
-        Form::Medium
+    let ordering = if n >= BLOCK_ORDERED_CHORDAL_MIN_VERTICES {
+        Ordering::Auto
     } else {
-        Form::Block
+        Ordering::AutoScalarAmd
     };
-    chordal(graph, form)
+    chordal(graph, n > ND_MIN_BLOCKS, ordering)
 }
 
-/// Vertices from which [`chordal_initialization`] solves the rotations in complex form
-/// ([`Form::Medium`]). City10000 (10^4 vertices) is the smallest published map at it; Grid1000 and
-/// M3500 stay below, where SE-Sync's rounded estimates depend on the 2x2 form's rounding.
-pub const COMPLEX_CHORDAL_MIN_VERTICES: usize = 10_000;
+/// Vertices from which [`chordal_initialization`]'s 2x2 form is in the block graph's ordering
+/// instead of the scalar AMD of its 2x2 pattern. City10000 (10^4 vertices) is the smallest
+/// published map at it: its scalar AMD took 37.7M of PUDQ-RTR's 1.68e9 instructions, and the
+/// solver then ordered the block graph itself. Grid1000 and M3500 stay below, where SE-Sync's
+/// rounded estimates depend on this initialization's rounding. (The complex rotations of the
+/// large-map form here as well, with the 2x2 translations, saved another 21M instructions, but on
+/// the noise-free city10000_ground_truth SE-Sync then took 9 iterations and 933 tCG steps instead
+/// of 2 and 92, rejecting steps at its gradient floor: the same problem, another rounding.)
+pub const BLOCK_ORDERED_CHORDAL_MIN_VERTICES: usize = 10_000;
 
-/// The form [`chordal_initialization`] solves its two systems in; every form solves the same
-/// rotation problem (the solutions agree to the rounding).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Form {
-    /// 2x2-block rotations and translations on one pattern in the scalar AMD ordering
-    /// ([`Ordering::AutoScalarAmd`]), one factor refactored for both.
-    Block,
-    /// Complex rotations on the scalar pattern, 2x2-block translations, both in the block graph's
-    /// ordering.
-    Medium,
-    /// Complex rotations and isotropic translations on the scalar pattern.
-    Large,
-}
-
-/// [`chordal_initialization`] in the given form.
-fn chordal(graph: &PoseGraph, form: Form) -> Result<Vec<Pose2>, GraphError> {
+/// [`chordal_initialization`] in its large-map form (complex rotations, isotropic translations;
+/// always in the block graph's ordering) or not (the 2x2 form, in `ordering`).
+fn chordal(graph: &PoseGraph, large: bool, ordering: Ordering) -> Result<Vec<Pose2>, GraphError> {
     graph.check_solvable("graph")?;
     let n = graph.num_vertices();
     let anchor = graph.anchor();
@@ -222,26 +211,17 @@ fn chordal(graph: &PoseGraph, form: Form) -> Result<Vec<Pose2>, GraphError> {
     }
     // Rotations in the gauge where the anchor has angle 0, then translations with the anchor at
     // the origin, as `(x, y)` per free vertex.
-    let (theta, t) = match form {
-        Form::Large => {
-            let blocks = FreeBlocks::<1>::new(graph, Ordering::Auto)?;
-            let theta = complex_rotations(graph, &blocks)?;
-            let t = isotropic_translations(graph, &blocks, &theta)?;
-            (theta, t)
-        }
-        Form::Medium => {
-            let theta = complex_rotations(graph, &FreeBlocks::<1>::new(graph, Ordering::Auto)?)?;
-            let blocks = FreeBlocks::<2>::new(graph, Ordering::Auto)?;
-            let t = translations(graph, &blocks, &theta, &mut None)?;
-            (theta, t)
-        }
-        Form::Block => {
-            let blocks = FreeBlocks::<2>::new(graph, Ordering::AutoScalarAmd)?;
-            let mut factor = None;
-            let theta = block_rotations(graph, &blocks, &mut factor)?;
-            let t = translations(graph, &blocks, &theta, &mut factor)?;
-            (theta, t)
-        }
+    let (theta, t) = if large {
+        let blocks = FreeBlocks::<1>::new(graph, Ordering::Auto)?;
+        let theta = complex_rotations(graph, &blocks)?;
+        let t = isotropic_translations(graph, &blocks, &theta)?;
+        (theta, t)
+    } else {
+        let blocks = FreeBlocks::<2>::new(graph, ordering)?;
+        let mut factor = None;
+        let theta = block_rotations(graph, &blocks, &mut factor)?;
+        let t = translations(graph, &blocks, &theta, &mut factor)?;
+        (theta, t)
     };
     let poses: Vec<Pose2> = (0..n)
         .map(|v| match graph.free_index(v) {
@@ -492,7 +472,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn medium_and_large_map_forms_are_the_block_one() {
+    fn the_large_map_form_and_the_block_ordering_give_the_block_form_estimate() {
         // The same least-squares problems in two forms, on random graphs with and without noise and
         // with parallel edges and edges at the anchor in both directions. The rotations agree to the
         // rounding; so do the translations where the translational information is isotropic (where
@@ -500,16 +480,17 @@ mod tests {
         for (n, extra, noise, seed) in [(2, 0, 0.0, 1), (40, 80, 0.05, 2), (300, 900, 0.3, 3)] {
             let mut g = crate::synthetic::random_graph(n, extra, noise, seed);
             assert!(g.edges.iter().any(|e| e.j == g.anchor()) || n == 2);
+            let scalar_amd = Ordering::AutoScalarAmd;
             let (a, b) = (
-                chordal(&g, Form::Block).unwrap(),
-                chordal(&g, Form::Large).unwrap(),
+                chordal(&g, false, scalar_amd).unwrap(),
+                chordal(&g, true, scalar_amd).unwrap(),
             );
             for (v, (p, q)) in a.iter().zip(&b).enumerate() {
                 let dth = wrap_angle(p.theta - q.theta).abs();
                 assert!(dth < 1e-12, "n {n} vertex {v}: {p:?} vs {q:?}");
             }
-            // The medium form weights the translations as the block form does.
-            let c = chordal(&g, Form::Medium).unwrap();
+            // The 2x2 form in the block graph's ordering: the same estimate.
+            let c = chordal(&g, false, Ordering::Auto).unwrap();
             for (v, (p, q)) in a.iter().zip(&c).enumerate() {
                 let dt = (p.translation() - q.translation()).norm();
                 let dth = wrap_angle(p.theta - q.theta).abs();
@@ -523,8 +504,8 @@ mod tests {
                 e.information[(1, 1)] = tau;
             }
             let (a, b) = (
-                chordal(&g, Form::Block).unwrap(),
-                chordal(&g, Form::Large).unwrap(),
+                chordal(&g, false, scalar_amd).unwrap(),
+                chordal(&g, true, scalar_amd).unwrap(),
             );
             for (v, (p, q)) in a.iter().zip(&b).enumerate() {
                 let dt = (p.translation() - q.translation()).norm();
