@@ -475,7 +475,7 @@ impl Normal {
                 };
                 let t = Instant::now();
                 delta.iter_mut().zip(g).for_each(|(d, gv)| *d = -gv);
-                f.solve_in_place(delta);
+                f.solve_one_in_place(delta);
                 lap(t, &mut prof.solve);
                 // With the exact step: -g.d - 1/2 d.H d = 1/2 d.(lambda D d) - 1/2 g.d.
                 Step::Ok {

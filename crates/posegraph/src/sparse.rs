@@ -376,22 +376,20 @@ fn block_graph(nblocks: usize, pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<usi
 
 /// The fill-reducing ordering of the block graph of `pairs` (`perm[k]` = the block eliminated k-th):
 /// nested dissection when `nd` ([`low_degree_then_metis`]), else faer's AMD. Remembered for the
-/// last block graph ordered in this process: the chordal initialization and the solver (3x3
-/// blocks) order the same graph of free vertices, and METIS takes 5.9 s of it at 10^6 poses.
+/// last [`ORDERINGS_KEPT`] block graphs ordered in this process: the chordal initialization and
+/// the solver (3x3 blocks) order the same graph of free vertices, and METIS takes 5.9 s of it at
+/// 10^6 poses; SE-Sync's scalar, 2x2 and 3x3 patterns of all vertices share one graph, ordered
+/// between them the chordal initialization's.
 fn cached_block_ordering(
     nblocks: usize,
     pairs: &[(usize, usize)],
     nd: bool,
 ) -> Result<Vec<usize>, String> {
-    use std::hash::{Hash, Hasher};
-    type Last = Option<(u64, usize, bool, Vec<usize>)>;
-    static LAST: std::sync::Mutex<Last> = std::sync::Mutex::new(None);
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    pairs.hash(&mut h);
-    let key = h.finish();
-    if let Ok(last) = LAST.lock()
-        && let Some((k, n, was_nd, perm)) = last.as_ref()
-        && (*k, *n, *was_nd) == (key, nblocks, nd)
+    type Kept = Vec<(u64, usize, bool, Vec<usize>)>;
+    static KEPT: std::sync::Mutex<Kept> = std::sync::Mutex::new(Vec::new());
+    let key = (pairs_key(pairs), nblocks, nd);
+    if let Ok(kept) = KEPT.lock()
+        && let Some((.., perm)) = kept.iter().find(|(k, n, d, _)| (*k, *n, *d) == key)
     {
         return Ok(perm.clone());
     }
@@ -405,10 +403,26 @@ fn cached_block_ordering(
             amd_order(nblocks, &xadj, &adj)?
         }
     };
-    if let Ok(mut last) = LAST.lock() {
-        *last = Some((key, nblocks, nd, perm.clone()));
+    if let Ok(mut kept) = KEPT.lock() {
+        kept.insert(0, (key.0, nblocks, nd, perm.clone()));
+        kept.truncate(ORDERINGS_KEPT);
     }
     Ok(perm)
+}
+
+/// Block graphs whose orderings [`cached_block_ordering`] keeps (at 10^6 poses 8 MB each).
+const ORDERINGS_KEPT: usize = 4;
+
+/// A 64-bit key of `pairs` for [`cached_block_ordering`] (multiply-rotate mixing of each index,
+/// as FxHash does: a keyed SipHash of city10000's 30,687 pairs took 4.8M instructions per call,
+/// and the key only has to tell apart the graphs one process orders; a collision would cost fill,
+/// not correctness: any permutation of the blocks is a valid ordering).
+fn pairs_key(pairs: &[(usize, usize)]) -> u64 {
+    const K: u64 = 0x51_7c_c1_b7_27_22_0a_95;
+    let mix = |h: u64, v: usize| (h.rotate_left(5) ^ v as u64).wrapping_mul(K);
+    pairs
+        .iter()
+        .fold(pairs.len() as u64, |h, &(a, b)| mix(mix(h, a), b))
 }
 
 /// faer's approximate minimum degree ordering of a CSR graph (symmetric, sorted, no self loops).
