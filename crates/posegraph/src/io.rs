@@ -250,7 +250,11 @@ fn parse_id(token: &str, field: usize) -> Result<i64, LineError> {
 }
 
 fn parse_f64(token: &str, field: usize) -> Result<f64, LineError> {
-    let v: f64 = token.parse().map_err(|_| LineError::BadNumber {
+    let parsed = match parse_short_decimal(token.as_bytes()) {
+        Some(v) => Ok(v),
+        None => token.parse(),
+    };
+    let v: f64 = parsed.map_err(|_| LineError::BadNumber {
         field,
         token: token.to_string(),
     })?;
@@ -261,6 +265,49 @@ fn parse_f64(token: &str, field: usize) -> Result<f64, LineError> {
         });
     }
     Ok(v)
+}
+
+/// Powers of ten exact in `f64`.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// A plain decimal (`[+-]digits[.digits]`, no exponent) of at most 15 digits, as `str::parse`
+/// would read it, or `None` for anything else (then `str::parse` reads it). With `m` the digits as
+/// an integer (below 2^53, so exact) and `k <= 15` the fraction's digits, `m / 10^k` divides two
+/// exact doubles, and IEEE division rounds correctly: the correctly rounded value of the decimal,
+/// which `str::parse` returns too (Clinger's fast path). The published files' numbers are all of
+/// this form; it takes a fraction of `str::parse`'s general path (city10000_1: 62M instructions
+/// for 216,183 numbers).
+fn parse_short_decimal(b: &[u8]) -> Option<f64> {
+    // At most 16 bytes (15 digits and a point): longer tokens (17-digit coordinates, as ryu writes
+    // full-precision numbers) go to `str::parse` without a scan.
+    if b.len() > 16 {
+        return None;
+    }
+    let (negative, digits) = match b.first()? {
+        b'-' => (true, &b[1..]),
+        b'+' => (false, &b[1..]),
+        _ => (false, b),
+    };
+    let (mut m, mut count, mut frac, mut point) = (0u64, 0usize, 0usize, false);
+    for &c in digits {
+        match c {
+            b'0'..=b'9' if count < 15 => {
+                m = 10 * m + u64::from(c - b'0');
+                count += 1;
+                frac += usize::from(point);
+            }
+            b'.' if !point => point = true,
+            _ => return None,
+        }
+    }
+    if count == 0 {
+        return None;
+    }
+    let v = m as f64 / POW10[frac];
+    Some(if negative { -v } else { v })
 }
 
 fn parse_vertex(tag: &str, f: &[&str]) -> Result<(i64, Pose2), LineError> {
@@ -341,6 +388,9 @@ impl LineWriter {
 
     fn float(&mut self, x: f64) -> &mut Self {
         self.line.push(b' ');
+        if write_short_decimal(x, &mut self.line) {
+            return self;
+        }
         let s = self.floats.format(x);
         // Integral values as integers ("1", not ryu's "1.0"), as g2o files usually write them.
         let s = s.strip_suffix(".0").unwrap_or(s);
@@ -352,6 +402,50 @@ impl LineWriter {
         self.line.push(b'\n');
         w.write_all(&self.line)
     }
+}
+
+/// Writes `x` as ryu's shortest round-trip form with a trailing `.0` removed would, when that form
+/// is a plain decimal of at most 6 fraction digits and `1e-5 <= |x| < 1e9`, or zero (the published files'
+/// measurements and information entries; an estimate's coordinates are not); else writes nothing
+/// and returns `false`. The 6-digit decimal `m / 10^6` nearest `x` is checked to round-trip (`m`
+/// and `10^6` are exact and the division rounds correctly); below 1e9 the spacing of doubles is
+/// under 1.2e-7, so no other decimal of at most 6 fraction digits rounds to `x`, and the digits of
+/// `m` with trailing zeros dropped are the shortest that do: ryu's. A test checks both forms agree
+/// on every number of the published files and on random ones.
+fn write_short_decimal(x: f64, out: &mut Vec<u8>) -> bool {
+    let a = x.abs();
+    if a == 0.0 {
+        out.extend_from_slice(if x.is_sign_negative() { b"-0" } else { b"0" });
+        return true;
+    }
+    if !(1e-5..1e9).contains(&a) {
+        return false;
+    }
+    let m = (a * 1e6).round();
+    if m / 1e6 != a {
+        return false;
+    }
+    let m = m as u64;
+    let (int, mut frac) = (m / 1_000_000, m % 1_000_000);
+    if x < 0.0 {
+        out.push(b'-');
+    }
+    out.extend_from_slice(itoa::Buffer::new().format(int).as_bytes());
+    if frac != 0 {
+        let mut digits = 6;
+        while frac % 10 == 0 {
+            frac /= 10;
+            digits -= 1;
+        }
+        out.push(b'.');
+        let mut buf = [b'0'; 6];
+        for d in buf[..digits].iter_mut().rev() {
+            *d = b'0' + (frac % 10) as u8;
+            frac /= 10;
+        }
+        out.extend_from_slice(&buf[..digits]);
+    }
+    true
 }
 
 /// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids. Implied
@@ -415,4 +509,107 @@ pub fn write_g2o(graph: &PoseGraph, path: impl AsRef<Path>) -> Result<(), GraphE
         }
     }
     std::fs::rename(&tmp, path).map_err(io_err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{RngExt, SeedableRng};
+
+    /// ryu's form with a trailing `.0` removed: what [`LineWriter::float`] writes without the
+    /// fast path.
+    fn ryu_form(x: f64) -> String {
+        let mut b = ryu::Buffer::new();
+        let s = b.format(x);
+        s.strip_suffix(".0").unwrap_or(s).to_string()
+    }
+
+    /// The fast paths agree with `str::parse` and ryu on `x`'s shortest form and on `token`.
+    fn check(token: &str) -> (bool, bool) {
+        let parsed = token.parse::<f64>().ok();
+        let fast = parse_short_decimal(token.as_bytes());
+        if let Some(v) = fast {
+            let std = parsed.expect("the fast path reads only what str::parse reads");
+            assert_eq!(v.to_bits(), std.to_bits(), "{token}");
+        }
+        let mut out = Vec::new();
+        let wrote = parsed.is_some_and(|x| x.is_finite() && write_short_decimal(x, &mut out));
+        if let (true, Some(x)) = (wrote, parsed) {
+            assert_eq!(String::from_utf8(out).unwrap(), ryu_form(x), "{x:e}");
+        }
+        (fast.is_some(), wrote)
+    }
+
+    #[test]
+    fn short_decimals_read_and_write_as_str_parse_and_ryu_do() {
+        for t in [
+            "1.",
+            ".5",
+            "+2",
+            "-0.0",
+            "0",
+            "-0",
+            "007.50",
+            "123456789012345",
+            "1234567890123456",
+            "0.000000000000001",
+            "1e5",
+            "1.2.3",
+            "",
+            "-",
+            ".",
+            "+",
+            "nan",
+            "inf",
+            "--1",
+            "1-",
+            "0x10",
+            "1_000",
+            " 1",
+            "999999999.999999",
+            "0.001",
+            "0.0009999",
+            "-123.456000",
+        ] {
+            check(t);
+        }
+        // Every number of the published files: all take both fast paths but the estimates'.
+        let dir = crate::published_data_dir().expect("published datasets");
+        let (mut tokens, mut fast_read, mut fast_written) = (0, 0, 0);
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let text = std::fs::read_to_string(entry.unwrap().path()).unwrap();
+            for t in text.split_whitespace().filter(|t| t.contains('.')) {
+                let (r, w) = check(t);
+                tokens += 1;
+                fast_read += usize::from(r);
+                fast_written += usize::from(w);
+            }
+        }
+        assert!(
+            tokens > 1_000_000 && fast_read == tokens,
+            "{fast_read} of {tokens}"
+        );
+        assert!(
+            fast_written * 100 > tokens * 99,
+            "{fast_written} of {tokens}"
+        );
+        // Random 6-digit decimals over the fast path's range and beyond, and random doubles.
+        let mut rng = StdRng::seed_from_u64(9);
+        for _ in 0..200_000 {
+            let m: i64 =
+                rng.random_range(-10_i64.pow(16)..10_i64.pow(16)) >> rng.random_range(0..50);
+            check(&format!("{:.6}", m as f64 / 1e6));
+            let x =
+                f64::from_bits(rng.random::<u64>() >> 1) * if rng.random() { 1.0 } else { -1.0 };
+            if x.is_finite() {
+                check(&ryu::Buffer::new().format(x).to_string());
+            }
+            check(
+                &ryu::Buffer::new()
+                    .format(rng.random_range(-1e10..1e10))
+                    .to_string(),
+            );
+        }
+    }
 }
