@@ -199,8 +199,8 @@ pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphErro
 /// of 2 and 92, rejecting steps at its gradient floor: the same problem, another rounding.)
 pub const BLOCK_ORDERED_CHORDAL_MIN_VERTICES: usize = 10_000;
 
-/// [`chordal_initialization`] in its large-map form (complex rotations, isotropic translations;
-/// always in the block graph's ordering) or not (the 2x2 form, in `ordering`).
+/// [`chordal_initialization`] in its large-map form (complex rotations, isotropic translations)
+/// or not (the 2x2 form), its pattern in `ordering`.
 fn chordal(graph: &PoseGraph, large: bool, ordering: Ordering) -> Result<Vec<Pose2>, GraphError> {
     graph.check_solvable("graph")?;
     let n = graph.num_vertices();
@@ -212,7 +212,7 @@ fn chordal(graph: &PoseGraph, large: bool, ordering: Ordering) -> Result<Vec<Pos
     // Rotations in the gauge where the anchor has angle 0, then translations with the anchor at
     // the origin, as `(x, y)` per free vertex.
     let (theta, t) = if large {
-        let blocks = FreeBlocks::<1>::new(graph, Ordering::Auto)?;
+        let blocks = FreeBlocks::<1>::new(graph, ordering)?;
         let theta = complex_rotations(graph, &blocks)?;
         let t = isotropic_translations(graph, &blocks, &theta)?;
         (theta, t)

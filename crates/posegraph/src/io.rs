@@ -603,13 +603,9 @@ mod tests {
             let x =
                 f64::from_bits(rng.random::<u64>() >> 1) * if rng.random() { 1.0 } else { -1.0 };
             if x.is_finite() {
-                check(&ryu::Buffer::new().format(x).to_string());
+                check(ryu::Buffer::new().format(x));
             }
-            check(
-                &ryu::Buffer::new()
-                    .format(rng.random_range(-1e10..1e10))
-                    .to_string(),
-            );
+            check(ryu::Buffer::new().format(rng.random_range(-1e10..1e10)));
         }
     }
 }

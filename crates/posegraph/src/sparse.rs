@@ -811,9 +811,7 @@ impl SpdFactor<f64> {
         };
         simplicial_rows_solve::<f64, 1>(l, &self.numeric, self.symbolic.perm(), rhs, ncols);
     }
-}
 
-impl SpdFactor<f64> {
     /// [`SpdFactor::solve_in_place`] for one right-hand side. On a supernodal factor by plain loops
     /// over each supernode (its dense triangle column by column, its rows below as one product
     /// summed into a contiguous buffer, then scattered forward or gathered backward), without
