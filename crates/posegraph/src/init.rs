@@ -176,28 +176,12 @@ fn rot(theta: f64) -> Matrix2<f64> {
 /// it takes the same 18 iterations (75 tCG steps against 72); at 10^5 1.57 -> 1.21 s, 11 iterations
 /// either way (49 tCG steps against 45).
 ///
-/// The 2x2 form's pattern is ordered by faer's AMD of its scalar pattern below
-/// [`BLOCK_ORDERED_CHORDAL_MIN_VERTICES`] vertices (see [`Ordering::AutoScalarAmd`]), and from there
-/// in the block graph's ordering, which the solvers' own patterns of the same graph then reuse.
+/// The patterns are in [`Ordering::by_vertices`]: faer's AMD of the scalar 2x2 pattern below 10^4
+/// vertices, the block graph's ordering (shared with the solvers' patterns) from there.
 pub fn chordal_initialization(graph: &PoseGraph) -> Result<Vec<Pose2>, GraphError> {
     let n = graph.num_vertices();
-    let ordering = if n >= BLOCK_ORDERED_CHORDAL_MIN_VERTICES {
-        Ordering::Auto
-    } else {
-        Ordering::AutoScalarAmd
-    };
-    chordal(graph, n > ND_MIN_BLOCKS, ordering)
+    chordal(graph, n > ND_MIN_BLOCKS, Ordering::by_vertices(n))
 }
-
-/// Vertices from which [`chordal_initialization`]'s 2x2 form is in the block graph's ordering
-/// instead of the scalar AMD of its 2x2 pattern. City10000 (10^4 vertices) is the smallest
-/// published map at it: its scalar AMD took 37.7M of PUDQ-RTR's 1.68e9 instructions, and the
-/// solver then ordered the block graph itself. Grid1000 and M3500 stay below, where SE-Sync's
-/// rounded estimates depend on this initialization's rounding. (The complex rotations of the
-/// large-map form here as well, with the 2x2 translations, saved another 21M instructions, but on
-/// the noise-free city10000_ground_truth SE-Sync then took 9 iterations and 933 tCG steps instead
-/// of 2 and 92, rejecting steps at its gradient floor: the same problem, another rounding.)
-pub const BLOCK_ORDERED_CHORDAL_MIN_VERTICES: usize = 10_000;
 
 /// [`chordal_initialization`] in its large-map form (complex rotations, isotropic translations)
 /// or not (the 2x2 form), its pattern in `ordering`.

@@ -267,10 +267,9 @@ fn parse_f64(token: &str, field: usize) -> Result<f64, LineError> {
     Ok(v)
 }
 
-/// Powers of ten exact in `f64`.
-const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+/// `10^k` for the fraction digits `k` of [`parse_short_decimal`] (all exact in `f64`).
+const POW10: [f64; 16] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
 ];
 
 /// A plain decimal (`[+-]digits[.digits]`, no exponent) of at most 15 digits, as `str::parse`
@@ -405,9 +404,9 @@ impl LineWriter {
 }
 
 /// Writes `x` as ryu's shortest round-trip form with a trailing `.0` removed would, when that form
-/// is a plain decimal of at most 6 fraction digits and `1e-5 <= |x| < 1e9`, or zero (the published files'
-/// measurements and information entries; an estimate's coordinates are not); else writes nothing
-/// and returns `false`. The 6-digit decimal `m / 10^6` nearest `x` is checked to round-trip (`m`
+/// is a plain decimal of at most 6 fraction digits and `1e-5 <= |x| < 1e9`, or zero (the
+/// published files' measurements and information entries; an estimate's coordinates are not);
+/// else writes nothing and returns `false`. The 6-digit decimal `m / 10^6` nearest `x` is checked to round-trip (`m`
 /// and `10^6` are exact and the division rounds correctly); below 1e9 the spacing of doubles is
 /// under 1.2e-7, so no other decimal of at most 6 fraction digits rounds to `x`, and the digits of
 /// `m` with trailing zeros dropped are the shortest that do: ryu's. A test checks both forms agree

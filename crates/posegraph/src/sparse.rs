@@ -105,11 +105,35 @@ pub enum Ordering {
     Amd,
     /// As [`Ordering::Auto`], but faer's approximate minimum degree of the scalar pattern below
     /// [`ND_MIN_BLOCKS`]: slower to compute, about the same fill. The chordal initialization and
-    /// SE-Sync's systems keep it: on Grid1000_5 and M3500_5, whose relaxations are not tight, the
+    /// SE-Sync's systems keep it below 10^4 vertices ([`Ordering::by_vertices`]): on Grid1000_5 and M3500_5, whose relaxations are not tight, the
     /// rounded estimates match SE-Sync C++'s (2829.322, 23285.555) with this ordering's rounding
     /// and move by 2e-3 and 0.05 with the block ordering's.
     AutoScalarAmd,
 }
+
+impl Ordering {
+    /// The ordering of the chordal initialization's and SE-Sync's patterns over a graph of
+    /// `vertices` vertices: [`Ordering::AutoScalarAmd`] below [`SCALAR_AMD_MAX_VERTICES`], for the
+    /// published Grid1000 and M3500 trials' rounding, and [`Ordering::Auto`] from there, so that
+    /// the patterns of one graph (the chordal system's and PUDQ-RTR's or LM-SE2's; SE-Sync's
+    /// simplicial, supernodal and certificate patterns) share one cached block ordering. On
+    /// city10000 (10^4 vertices, the smallest published map at it) the chordal system's scalar AMD
+    /// took 37.7M of PUDQ-RTR's 1.68e9 instructions, and SE-Sync ran two. (The large-map form's
+    /// complex rotations for the chordal initialization from 10^4 vertices as well saved another
+    /// 21M instructions, but on the noise-free city10000_ground_truth SE-Sync then took 9
+    /// iterations and 933 tCG steps instead of 2 and 92, rejecting steps at its gradient floor:
+    /// the same problem, another rounding.)
+    pub fn by_vertices(vertices: usize) -> Self {
+        if vertices < SCALAR_AMD_MAX_VERTICES {
+            Ordering::AutoScalarAmd
+        } else {
+            Ordering::Auto
+        }
+    }
+}
+
+/// The vertices from which [`Ordering::by_vertices`] takes the block graph's ordering.
+pub const SCALAR_AMD_MAX_VERTICES: usize = 10_000;
 
 /// The size (in blocks) from which [`Ordering::Auto`] takes nested dissection: the measured
 /// crossover lies between 10^4 and 3e4 poses.

@@ -51,17 +51,10 @@ pub struct EdgePattern<const B: usize> {
 
 impl<const B: usize> EdgePattern<B> {
     /// The pattern of `edges` over `n` vertices (`simplicial`: see
-    /// [`BlockPatternBuilder::simplicial`]). From [`COMPLEX_PRECONDITIONER_MIN_VERTICES`] in the
-    /// block graph's ordering, computed once for the simplicial and supernodal patterns of the
-    /// same graph; below, faer's AMD of the scalar pattern ([`Ordering::AutoScalarAmd`]).
+    /// [`BlockPatternBuilder::simplicial`]), in [`Ordering::by_vertices`].
     pub fn new(n: usize, edges: &[IsoEdge], simplicial: bool) -> Result<Self, GraphError> {
-        let ordering = if n >= COMPLEX_PRECONDITIONER_MIN_VERTICES {
-            Ordering::Auto
-        } else {
-            Ordering::AutoScalarAmd
-        };
         let mut b = BlockPatternBuilder::<B>::new(n)
-            .ordering(ordering)
+            .ordering(Ordering::by_vertices(n))
             .simplicial(simplicial);
         let slots = edges
             .iter()
