@@ -10,6 +10,7 @@ mod external;
 mod generate;
 mod info;
 mod init;
+mod interrupt;
 mod plots;
 mod progress;
 mod report;

@@ -2,6 +2,7 @@
 //! metrics.
 
 use crate::evaluate::metrics;
+use crate::interrupt;
 use crate::progress::Progress;
 use crate::{CmdResult, ReadArgs, csv_num, read};
 use clap::Args;
@@ -373,7 +374,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let mut printer = print_iteration;
     let mut shown = progress.iterations("lm-se2");
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
-    let r = lm::solve(g, &init, &s, observer)?;
+    let r = lm::solve(g, &init, &s, &mut interrupt::stoppable(observer))?;
     progress.done();
     let p = &r.profile;
     println!(
@@ -425,7 +426,9 @@ type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::
 
 /// Runs `pgo solve`. A run whose estimate is unusable (non-finite poses or cost, or the solver's
 /// stop `non_finite`) is a failure: no estimate is written, the summary is still printed with
-/// `"status": "failed"`, and the exit status is non-zero.
+/// `"status": "failed"`, and the exit status is non-zero. A PUDQ-RTR or LM-SE2 solve stopped by
+/// Ctrl-C ([`interrupt`]) writes the estimate it reached, prints its summary with
+/// `"status": "interrupted"` (stop `interrupted`), and exits non-zero as well.
 pub(crate) fn run(a: SolveArgs) -> CmdResult {
     posegraph::sparse::set_threads(a.threads);
     let g = read(&a.input, &a.read, true)?;
@@ -440,6 +443,9 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
         "pudq-rtr" | "lm-se2" => format!("{}: {} initialization", a.solver, a.init.name()),
         s => format!("{s}: solving"),
     });
+    if matches!(a.solver.as_str(), "pudq-rtr" | "lm-se2") {
+        interrupt::install();
+    }
     let (poses, mut summary) = match a.solver.as_str() {
         s if s.starts_with("external:") => solve_external(&a, &g, &progress)?,
         "lm-se2" => solve_lm(&a, &g, &progress)?,
@@ -472,6 +478,21 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     summary["cost_se2"] = json!(pudq_pgo::objective(&g, &poses, InformationModel::Se2)?);
     summary["cost_isotropic"] = json!(sesync::isotropic_cost(&g, &poses)?);
     add_truth_metrics(&a, &g, &poses, &mut summary, "")?;
+    if summary["stop"] == "interrupted" {
+        summary["status"] = json!("interrupted");
+        println!("{summary}");
+        return Err(format!(
+            "{}: {} interrupted after {} iteration(s){}",
+            a.input.display(),
+            a.solver,
+            summary["iterations"],
+            match &a.output {
+                Some(out) => format!("; the estimate reached was written to {}", out.display()),
+                None => String::new(),
+            }
+        )
+        .into());
+    }
     summary["status"] = json!("ok");
     Ok(summary)
 }
@@ -551,7 +572,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let mut printer = print_iteration;
     let mut shown = progress.iterations("pudq-rtr");
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
-    let result = pudq_pgo::solve(g, &init, &settings, observer)?;
+    let result = pudq_pgo::solve(g, &init, &settings, &mut interrupt::stoppable(observer))?;
     progress.done();
     let r = &result.report;
     if let Some(trace) = &a.trace {

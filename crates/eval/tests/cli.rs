@@ -1468,3 +1468,67 @@ fn on_a_terminal_the_progress_line_is_drawn_and_the_output_is_unchanged() {
     assert_eq!(j["status"], "ok");
     assert_eq!(j["solver"], "pudq-rtr");
 }
+
+/// Ctrl-C during an iterative solve stops it after the current iteration with the estimate reached
+/// written: from a random start M3500_1 takes 1000 PUDQ-RTR and 219 LM-SE2 iterations, and the
+/// signal is sent once the third has been printed.
+#[test]
+fn an_interrupted_solve_writes_the_estimate_it_reached() {
+    use std::io::BufRead;
+    for (solver, full) in [("pudq-rtr", 1000), ("lm-se2", 219)] {
+        let est = tmp(&format!("interrupted-{solver}.g2o"));
+        let (input, o) = (data("M3500_1"), est.display().to_string());
+        let mut child = Command::new(env!("CARGO_BIN_EXE_pgo"))
+            .args([
+                "solve", "--solver", solver, "--init", "random", "--seed", "7",
+            ])
+            .args(["--verbose", "--input", &input, "--output", &o])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+        let mut last = String::new();
+        for line in lines.by_ref() {
+            let line = line.unwrap();
+            let third = line.starts_with("iter    3");
+            last = line;
+            if third {
+                break;
+            }
+        }
+        assert!(last.starts_with("iter    3"), "{solver}: {last}");
+        // SAFETY: signalling our own child, which has not been waited for.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+        for line in lines {
+            last = line.unwrap();
+        }
+        let out = child.wait_with_output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{solver}: interrupted is not success"
+        );
+        let s: serde_json::Value = serde_json::from_str(&last).unwrap();
+        assert_eq!(s["status"], "interrupted", "{solver}");
+        assert_eq!(s["stop"], "interrupted", "{solver}");
+        let k = s["iterations"].as_u64().unwrap();
+        assert!((3..full).contains(&k), "{solver}: {k} iterations");
+        let err = stderr(&out);
+        assert!(
+            err.contains("interrupted after") && err.contains(&o),
+            "{err}"
+        );
+        // The estimate is the one the summary scores.
+        let e = summary(&pgo(&["info", &o]));
+        assert_eq!(e["vertices"], 3500);
+        let g = posegraph::read_g2o(&est, &Default::default()).unwrap();
+        let poses: Vec<_> = g.vertices.iter().map(|v| v.pose).collect();
+        let cost = pudq_pgo::objective(&g, &poses, pudq_pgo::InformationModel::Se2).unwrap();
+        let reported = s["cost_se2"].as_f64().unwrap();
+        assert!(
+            (cost - reported).abs() <= 1e-9 * reported,
+            "{cost} against {reported}"
+        );
+    }
+}
