@@ -1,21 +1,18 @@
-//! Ctrl-C during an iterative `pgo solve` (PUDQ-RTR, LM-SE2) keeps the work done: the first SIGINT
-//! only asks the solver to stop after its current outer iteration, and the estimate reached is
-//! written as usual; the second one ends the process at once (the handler is installed with
-//! `SA_RESETHAND`, so the kernel restores the default action as it delivers the first). On a map of
-//! 10^6 poses an iteration takes 2-9 s and the chordal initialization about 15 s; an interrupt
-//! during the initialization stops the solver before its first iteration, with the initial
-//! estimate.
-
-use std::sync::atomic::{AtomicBool, Ordering};
-
-static REQUESTED: AtomicBool = AtomicBool::new(false);
+//! Ctrl-C during an iterative `pgo solve` (PUDQ-RTR, LM-SE2, SE-Sync, Cartan-Sync, CPL-Sync) keeps
+//! the work done: the first SIGINT only asks the solver to stop after its current outer iteration
+//! ([`rtr::request_stop`]), and the estimate reached is written as usual (the staircases round,
+//! certify and polish their current iterate); the second one ends the process at once (the
+//! handler is installed with `SA_RESETHAND`, so the kernel restores the default action as it
+//! delivers the first). On a map of 10^6 poses an iteration takes 2-9 s and the chordal
+//! initialization about 15 s; an interrupt during the initialization stops the solver before its
+//! first iteration, with the initial estimate.
 
 const NOTICE: &[u8] =
     b"\npgo: interrupted: stopping after the current iteration to write its estimate \
 (Ctrl-C again to quit at once)\n";
 
 extern "C" fn on_sigint(_: libc::c_int) {
-    REQUESTED.store(true, Ordering::SeqCst);
+    rtr::request_stop();
     // SAFETY: write(2) is async-signal-safe; the buffer is a static.
     unsafe {
         libc::write(2, NOTICE.as_ptr().cast(), NOTICE.len());
@@ -33,16 +30,4 @@ pub(crate) fn install() {
         libc::sigemptyset(&mut action.sa_mask);
         libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
     }
-}
-
-/// Whether a stop was asked for.
-pub(crate) fn requested() -> bool {
-    REQUESTED.load(Ordering::SeqCst)
-}
-
-/// `observer`, also stopping the solver (`rtr::StopReason::Interrupted`) once a stop is asked for.
-pub(crate) fn stoppable(
-    observer: &mut dyn rtr::Observer,
-) -> impl FnMut(&rtr::IterInfo) -> bool + '_ {
-    move |i| observer.observe(i) && !requested()
 }

@@ -374,7 +374,7 @@ fn solve_lm(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let mut printer = print_iteration;
     let mut shown = progress.iterations("lm-se2");
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
-    let r = lm::solve(g, &init, &s, &mut interrupt::stoppable(observer))?;
+    let r = lm::solve(g, &init, &s, observer)?;
     progress.done();
     let p = &r.profile;
     println!(
@@ -426,8 +426,8 @@ type Solved = Result<(Vec<pudq::Pose2>, serde_json::Value), Box<dyn std::error::
 
 /// Runs `pgo solve`. A run whose estimate is unusable (non-finite poses or cost, or the solver's
 /// stop `non_finite`) is a failure: no estimate is written, the summary is still printed with
-/// `"status": "failed"`, and the exit status is non-zero. A PUDQ-RTR or LM-SE2 solve stopped by
-/// Ctrl-C ([`interrupt`]) writes the estimate it reached, prints its summary with
+/// `"status": "failed"`, and the exit status is non-zero. An iterative solve stopped by Ctrl-C
+/// ([`interrupt`]) writes the estimate it reached, prints its summary with
 /// `"status": "interrupted"` (stop `interrupted`), and exits non-zero as well.
 pub(crate) fn run(a: SolveArgs) -> CmdResult {
     posegraph::sparse::set_threads(a.threads);
@@ -443,7 +443,10 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
         "pudq-rtr" | "lm-se2" => format!("{}: {} initialization", a.solver, a.init.name()),
         s => format!("{s}: solving"),
     });
-    if matches!(a.solver.as_str(), "pudq-rtr" | "lm-se2") {
+    if matches!(
+        a.solver.as_str(),
+        "pudq-rtr" | "lm-se2" | "sesync" | "cartan-sync" | "cpl-sync"
+    ) {
         interrupt::install();
     }
     let (poses, mut summary) = match a.solver.as_str() {
@@ -572,7 +575,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
     let mut printer = print_iteration;
     let mut shown = progress.iterations("pudq-rtr");
     let observer: &mut dyn rtr::Observer = if a.verbose { &mut printer } else { &mut shown };
-    let result = pudq_pgo::solve(g, &init, &settings, &mut interrupt::stoppable(observer))?;
+    let result = pudq_pgo::solve(g, &init, &settings, observer)?;
     progress.done();
     let r = &result.report;
     if let Some(trace) = &a.trace {

@@ -17,6 +17,7 @@
 //! Euclidean ball.
 #![warn(missing_docs)]
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use thiserror::Error;
 
@@ -345,7 +346,7 @@ pub enum StopReason {
     MaxIterations,
     /// `time_limit` elapsed.
     TimeLimit,
-    /// An observer asked to stop.
+    /// An observer or [`request_stop`] asked to stop.
     Interrupted,
     /// The cost or gradient at the current point is not finite.
     NonFinite,
@@ -390,6 +391,20 @@ pub struct IterInfo {
     pub inner_iterations: usize,
     /// Why tCG stopped (`None` for iteration 0).
     pub tcg_stop: Option<TcgStop>,
+}
+
+static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
+
+/// Asks every solve of this process, running or to come, to stop after its current outer
+/// iteration with [`StopReason::Interrupted`] and the iterate reached (`pgo solve` on Ctrl-C). An
+/// atomic store, so a signal handler may call it.
+pub fn request_stop() {
+    STOP_REQUESTED.store(true, Ordering::SeqCst);
+}
+
+/// Whether [`request_stop`] was called; solvers with their own loops (LM) check it per iteration.
+pub fn stop_requested() -> bool {
+    STOP_REQUESTED.load(Ordering::SeqCst)
 }
 
 /// Receives per-iteration information; returning `false` stops the solver.
@@ -642,7 +657,7 @@ pub fn solve<P: Problem>(
     let mut total_inner = 0;
     let mut k = 0;
     let mut model_ready = false;
-    let mut stop = if observer.observe(&history[0]) {
+    let mut stop = if observer.observe(&history[0]) && !stop_requested() {
         None
     } else {
         Some(StopReason::Interrupted)
@@ -767,7 +782,8 @@ pub fn solve<P: Problem>(
             inner_iterations: inner,
             tcg_stop: Some(tcg_stop),
         };
-        if !observer.observe(&info) && stop.is_none() {
+        let go_on = observer.observe(&info);
+        if (!go_on || stop_requested()) && stop.is_none() {
             stop = Some(StopReason::Interrupted);
         }
         history.push(info);

@@ -139,6 +139,8 @@ pub enum Outcome {
     EigImprecision,
     /// The time limit elapsed.
     ElapsedTime,
+    /// [`rtr::request_stop`] was called (Ctrl-C in `pgo solve`): the current iterate is rounded.
+    Interrupted,
 }
 
 impl Outcome {
@@ -149,6 +151,7 @@ impl Outcome {
             Outcome::MaxRank => "max_rank",
             Outcome::EigImprecision => "eig_imprecision",
             Outcome::ElapsedTime => "elapsed_time",
+            Outcome::Interrupted => "interrupted",
         }
     }
 }
@@ -414,6 +417,9 @@ pub fn solve(
             .is_some_and(|l| start.elapsed().as_secs_f64() >= l)
         {
             break (Outcome::ElapsedTime, cert, r);
+        }
+        if rtr::stop_requested() {
+            break (Outcome::Interrupted, cert, r);
         }
         if r >= settings.rmax {
             break (Outcome::MaxRank, cert, r);

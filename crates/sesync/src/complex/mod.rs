@@ -166,6 +166,9 @@ pub fn solve(graph: &PoseGraph, settings: &SyncSettings) -> Result<SyncResult, S
         {
             break (Outcome::ElapsedTime, cert);
         }
+        if rtr::stop_requested() {
+            break (Outcome::Interrupted, cert);
+        }
         if r >= rmax {
             break (Outcome::MaxRank, cert);
         }
