@@ -222,13 +222,13 @@ pub(crate) struct Captured {
 }
 
 impl Captured {
-    /// Spawns `cmd` with piped stdout and stderr in a new process group.
+    /// Spawns `cmd` with piped stdout and stderr in a new process group, dying with this process
+    /// ([`own_group_dying_with_parent`]).
     pub fn spawn(cmd: &mut Command) -> std::io::Result<Self> {
         cmd.stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        #[cfg(unix)]
-        std::os::unix::process::CommandExt::process_group(cmd, 0);
+        own_group_dying_with_parent(cmd);
         let mut child = cmd.spawn()?;
         fn drain<R: Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<String> {
             std::thread::spawn(move || {
@@ -242,6 +242,34 @@ impl Captured {
         let out = drain(child.stdout.take());
         let err = drain(child.stderr.take());
         Ok(Self { child, out, err })
+    }
+}
+
+/// Makes `cmd`'s child lead a process group of its own (so that [`kill_group`] at a timeout ends
+/// everything it started) and, on Linux, get SIGKILL when the thread that spawns it dies. Without
+/// the latter a child outlived its sweep: a Ctrl-C at the terminal reaches the sweep's process
+/// group, not its children's, so `pgo scaling` stopped while its 10^6-pose solve went on for
+/// minutes (and gigabytes) beside the next run. The death signal survives `exec`, so an external
+/// solver that `sh -c` execs gets it too.
+pub(crate) fn own_group_dying_with_parent(cmd: &mut Command) {
+    #[cfg(unix)]
+    std::os::unix::process::CommandExt::process_group(cmd, 0);
+    #[cfg(target_os = "linux")]
+    {
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: between fork and exec the closure makes two async-signal-safe system calls.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(cmd, move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent died before the call: nothing will send the signal now.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
     }
 }
 

@@ -19,11 +19,19 @@ extern "C" fn on_sigint(_: libc::c_int) {
     }
 }
 
-/// Installs the one-shot SIGINT handler (see the module's documentation).
+/// Installs the one-shot SIGINT handler (see the module's documentation), unless SIGINT is
+/// ignored, as it is for a shell script's background jobs: they stay deaf to it.
 pub(crate) fn install() {
     #[cfg(unix)]
-    // SAFETY: a sigaction whose handler only stores an atomic and calls write(2).
+    // SAFETY: sigaction reads the current disposition into and installs plain data; the handler
+    // only stores an atomic and calls write(2).
     unsafe {
+        let mut current: libc::sigaction = std::mem::zeroed();
+        if libc::sigaction(libc::SIGINT, std::ptr::null(), &mut current) != 0
+            || current.sa_sigaction == libc::SIG_IGN
+        {
+            return;
+        }
         let mut action: libc::sigaction = std::mem::zeroed();
         action.sa_sigaction = on_sigint as extern "C" fn(libc::c_int) as libc::sighandler_t;
         action.sa_flags = libc::SA_RESETHAND | libc::SA_RESTART;

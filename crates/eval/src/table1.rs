@@ -435,9 +435,9 @@ fn run_one(t: &Trial, solver: &str, s: &Sweep, version: &str) -> Row {
             cmd.args(["--preconditioner", "cholesky"]);
         }
     }
-    // Its own process group, so that a timeout also ends what it started (an external solver).
-    #[cfg(unix)]
-    std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+    // Its own process group, so that a timeout also ends what it started (an external solver),
+    // and killed if the sweep dies.
+    crate::external::own_group_dying_with_parent(&mut cmd);
     let child = cmd
         .arg("--input")
         .arg(&t.file)

@@ -1532,3 +1532,50 @@ fn an_interrupted_solve_writes_the_estimate_it_reached() {
         );
     }
 }
+
+/// A sweep's children lead process groups of their own (for the timeouts), which a Ctrl-C at the
+/// terminal does not reach: they must die with the sweep instead of running on. Here `pgo scaling`
+/// is killed once its 10^5-pose solve (4-10 s) has started, and the solve must be gone within 2 s.
+#[test]
+fn a_sweeps_child_dies_with_the_sweep() {
+    let dir = tmp("orphan");
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.display().to_string();
+    let mut parent = Command::new(env!("CARGO_BIN_EXE_pgo"))
+        .args(["scaling", "--sizes", "100000", "--solvers", "pudq-rtr-amg"])
+        .args(["--data-dir", &d, "--out", &d])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let children = format!("/proc/{}/task/{}/children", parent.id(), parent.id());
+    let is_solve = |pid: &str| {
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        cmd.split(|&b| b == 0).nth(1) == Some(b"solve".as_slice())
+    };
+    let start = std::time::Instant::now();
+    let solve = loop {
+        let pids = std::fs::read_to_string(&children).unwrap_or_default();
+        if let Some(pid) = pids.split_whitespace().find(|p| is_solve(p)) {
+            break pid.to_string();
+        }
+        assert!(start.elapsed().as_secs() < 120, "no solve started");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    };
+    parent.kill().unwrap();
+    parent.wait().unwrap();
+    let killed = std::time::Instant::now();
+    // Gone, or a zombie waiting for init to reap it.
+    let alive = || {
+        std::fs::read_to_string(format!("/proc/{solve}/stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| !r.trim_start().starts_with('Z'))
+        })
+    };
+    while alive() && killed.elapsed().as_secs_f64() < 2.0 {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert!(!alive(), "the solve outlived its sweep by 2 s");
+    let _ = std::fs::remove_dir_all(&dir);
+}
