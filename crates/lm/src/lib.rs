@@ -711,7 +711,7 @@ pub fn solve(
         inner_iterations: 0,
         tcg_stop: None,
     };
-    if !observer.observe(&info0) || rtr::stop_requested() {
+    if !rtr::keep_going(observer, &info0) {
         stop = Some(rtr::StopReason::Interrupted);
     }
     history.push(info0);
@@ -851,8 +851,7 @@ pub fn solve(
             inner_iterations: normal.cg_iterations().map_or(1, |c| c - cg_before),
             tcg_stop: None,
         };
-        let go_on = observer.observe(&info);
-        if (!go_on || rtr::stop_requested()) && stop.is_none() {
+        if !rtr::keep_going(observer, &info) && stop.is_none() {
             stop = Some(rtr::StopReason::Interrupted);
         }
         history.push(info);

@@ -402,9 +402,16 @@ pub fn request_stop() {
     STOP_REQUESTED.store(true, Ordering::SeqCst);
 }
 
-/// Whether [`request_stop`] was called; solvers with their own loops (LM) check it per iteration.
+/// Whether [`request_stop`] was called.
 pub fn stop_requested() -> bool {
     STOP_REQUESTED.load(Ordering::SeqCst)
+}
+
+/// Shows `info` to `observer` and tells whether the solve goes on: neither the observer nor
+/// [`request_stop`] asked to stop. Every solver's loop (this crate's, LM's) asks this once per
+/// outer iteration and once for the initial point.
+pub fn keep_going(observer: &mut dyn Observer, info: &IterInfo) -> bool {
+    observer.observe(info) && !stop_requested()
 }
 
 /// Receives per-iteration information; returning `false` stops the solver.
@@ -657,7 +664,7 @@ pub fn solve<P: Problem>(
     let mut total_inner = 0;
     let mut k = 0;
     let mut model_ready = false;
-    let mut stop = if observer.observe(&history[0]) && !stop_requested() {
+    let mut stop = if keep_going(observer, &history[0]) {
         None
     } else {
         Some(StopReason::Interrupted)
@@ -782,8 +789,7 @@ pub fn solve<P: Problem>(
             inner_iterations: inner,
             tcg_stop: Some(tcg_stop),
         };
-        let go_on = observer.observe(&info);
-        if (!go_on || stop_requested()) && stop.is_none() {
+        if !keep_going(observer, &info) && stop.is_none() {
             stop = Some(StopReason::Interrupted);
         }
         history.push(info);
