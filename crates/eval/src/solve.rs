@@ -459,9 +459,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     let cost_finite = summary["cost"].as_f64().is_some_and(f64::is_finite);
     let poses_finite = poses.iter().all(|p| p.is_finite());
     if summary["stop"] == "non_finite" || !cost_finite || !poses_finite {
-        summary["status"] = json!("failed");
-        println!("{summary}");
-        return Err(format!(
+        let why = format!(
             "{}: {} failed: {} (stop {}); no estimate written",
             a.input.display(),
             a.solver,
@@ -471,8 +469,8 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
                 "the estimate has non-finite poses"
             },
             summary["stop"].as_str().unwrap_or("?")
-        )
-        .into());
+        );
+        return not_ok(summary, "failed", why);
     }
     if let Some(out) = &a.output {
         posegraph::write_g2o(&g.with_poses(&poses), out)?;
@@ -482,9 +480,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
     summary["cost_isotropic"] = json!(sesync::isotropic_cost(&g, &poses)?);
     add_truth_metrics(&a, &g, &poses, &mut summary, "")?;
     if summary["stop"] == "interrupted" {
-        summary["status"] = json!("interrupted");
-        println!("{summary}");
-        return Err(format!(
+        let why = format!(
             "{}: {} interrupted after {} iteration(s){}",
             a.input.display(),
             a.solver,
@@ -493,11 +489,19 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
                 Some(out) => format!("; the estimate reached was written to {}", out.display()),
                 None => String::new(),
             }
-        )
-        .into());
+        );
+        return not_ok(summary, "interrupted", why);
     }
     summary["status"] = json!("ok");
     Ok(summary)
+}
+
+/// Ends `pgo solve` short of `"status": "ok"`: the summary is still printed, with `status`, and
+/// `why` goes to stderr with a non-zero exit status.
+fn not_ok(mut summary: serde_json::Value, status: &str, why: String) -> CmdResult {
+    summary["status"] = json!(status);
+    println!("{summary}");
+    Err(why.into())
 }
 
 /// An external solver from the registry (`crate::external`): whole-process time, its own reported

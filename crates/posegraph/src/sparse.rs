@@ -105,9 +105,10 @@ pub enum Ordering {
     Amd,
     /// As [`Ordering::Auto`], but faer's approximate minimum degree of the scalar pattern below
     /// [`ND_MIN_BLOCKS`]: slower to compute, about the same fill. The chordal initialization and
-    /// SE-Sync's systems keep it below 10^4 vertices ([`Ordering::by_vertices`]): on Grid1000_5 and M3500_5, whose relaxations are not tight, the
-    /// rounded estimates match SE-Sync C++'s (2829.322, 23285.555) with this ordering's rounding
-    /// and move by 2e-3 and 0.05 with the block ordering's.
+    /// SE-Sync's systems keep it below 10^4 vertices ([`Ordering::by_vertices`]): on Grid1000_5
+    /// and M3500_5, whose relaxations are not tight, the rounded estimates match SE-Sync C++'s
+    /// (2829.322, 23285.555) with this ordering's rounding and move by 2e-3 and 0.05 with the
+    /// block ordering's.
     AutoScalarAmd,
 }
 
