@@ -568,7 +568,7 @@ fn solve_pudq(a: &SolveArgs, g: &PoseGraph, progress: &Progress) -> Solved {
             max_iterations: a.max_iterations,
             time_limit: a.time_limit,
             delta0: a.initial_radius,
-            ..Default::default()
+            ..PgoSettings::default().rtr
         },
         information,
         preconditioner: a.preconditioner,

@@ -104,7 +104,8 @@ pub const LAG_MAX_INNER: usize = 2;
 #[derive(Clone, Debug, PartialEq)]
 pub struct PgoSettings {
     /// RTR / tCG parameters; defaults are the paper's (`eps_g = 1e-2`, `Delta_0 = 100`,
-    /// `Delta_bar = 1e6`, `rho' = 1e-2`, `kappa = 0.05`, `theta = 0.25`).
+    /// `Delta_bar = 1e6`, `rho' = 1e-2`, `kappa = 0.05`, `theta = 0.25`), with tCG's finishing
+    /// target on ([`rtr::Settings::tcg_finish`]; measured in README, "Large maps", session 19).
     pub rtr: rtr::Settings,
     /// Information reading. Default: [`InformationModel::Se2`].
     pub information: InformationModel,
@@ -125,7 +126,10 @@ pub struct PgoSettings {
 impl Default for PgoSettings {
     fn default() -> Self {
         PgoSettings {
-            rtr: rtr::Settings::default(),
+            rtr: rtr::Settings {
+                tcg_finish: true,
+                ..Default::default()
+            },
             information: InformationModel::Se2,
             preconditioner: Preconditioner::Auto,
             scale_tolerances: true,

@@ -5,7 +5,8 @@
 //! Notation follows Boumal, "An Introduction to Optimization on Smooth Manifolds", Sec. 6.4-6.5:
 //! the model `m_k(s) = f(x_k) + <grad f(x_k), s> + 1/2 <s, H_k s>` (eq. 14) is minimized over
 //! `||s|| <= Delta_k` (eq. 15) by tCG, stopped when the residual satisfies
-//! `||r_j|| <= ||r_0|| min(||r_0||^theta, kappa)`, on negative curvature, or on the boundary.
+//! `||r_j|| <= ||r_0|| min(||r_0||^theta, kappa)` (no looser than `grad_tol / 2` once that is in
+//! reach: [`Settings::tcg_finish`]), on negative curvature, or on the boundary.
 //! The ratio `rho_k` (eq. 16) drives the radius update (eq. 17) and the acceptance test (eq. 18).
 //!
 //! A problem supplies its manifold through [`Problem`]: tangent vectors are flat `f64` slices with the
@@ -132,6 +133,16 @@ pub struct Settings {
     /// multiplying every information matrix by a constant gives the same iterates (see
     /// [`DataScale`]). Default `None` (the settings are used as given).
     pub data_scale: Option<DataScale>,
+    /// Not in the paper: once `kappa^2 ||grad f|| <= grad_tol / 2` (at most a `1 / kappa^2`
+    /// decrease of the gradient is left, within Gauss-Newton's rate near a minimum: 40-200x per
+    /// iteration measured on the city maps), tCG also stops no earlier than `||r|| <= grad_tol / 2`.
+    /// Its residual is the linear model's gradient at the step, so the step can end the solve,
+    /// where the paper's `kappa` would stop it short and leave one more outer iteration (one more
+    /// linearization and preconditioner, and a new tCG solve from zero). Default `false`, the
+    /// paper's rule, which SE-Sync's staircase keeps (with this on, its polished Grid1000_5
+    /// estimate moves off SE-Sync C++'s and more tCG steps are taken on 12 of 15 published trials);
+    /// PUDQ-RTR turns it on (`pudq_pgo::PgoSettings`).
+    pub tcg_finish: bool,
 }
 
 /// What makes the absolute settings scale with the data.
@@ -219,6 +230,7 @@ impl Default for Settings {
             rho_regularization: 10.0,
             rounding_band: 1e3,
             data_scale: None,
+            tcg_finish: false,
         }
     }
 }
@@ -319,6 +331,8 @@ pub enum TcgStop {
     ReachedTargetLinear,
     /// `||r|| <= ||r_0||^(1 + theta)`.
     ReachedTargetSuperlinear,
+    /// `||r|| <= grad_tol / 2`, tighter than the two targets above ([`Settings::tcg_finish`]).
+    ReachedTolerance,
     /// The inner iteration limit.
     MaxInnerIterations,
     /// The model value increased (rounding); the previous iterate is returned.
@@ -548,6 +562,7 @@ impl Tcg {
         radius: f64,
         s: &Settings,
         max_inner: usize,
+        grad_tol: f64,
     ) -> (TcgStop, usize) {
         self.eta.iter_mut().for_each(|v| *v = 0.0);
         self.heta.iter_mut().for_each(|v| *v = 0.0);
@@ -562,7 +577,13 @@ impl Tcg {
         }
         let (mut e_pe, mut e_pd, mut d_pd) = (0.0, 0.0, z_r);
         let mut model = 0.0;
-        let target = r0_norm * r0_norm.powf(s.theta).min(s.kappa);
+        let paper_target = r0_norm * r0_norm.powf(s.theta).min(s.kappa);
+        let finish = 0.5 * grad_tol;
+        let target = if s.tcg_finish && s.kappa * s.kappa * r0_norm <= finish {
+            paper_target.min(finish)
+        } else {
+            paper_target
+        };
         let r2 = radius * radius;
         for j in 1..=max_inner {
             problem.hess_vec(&self.delta, &mut self.hdelta);
@@ -601,7 +622,9 @@ impl Tcg {
             axpy(alpha, &self.hdelta, &mut self.r);
             let r_norm = dot(&self.r, &self.r).sqrt();
             if r_norm <= target {
-                let stop = if s.kappa < r0_norm.powf(s.theta) {
+                let stop = if target < paper_target {
+                    TcgStop::ReachedTolerance
+                } else if s.kappa < r0_norm.powf(s.theta) {
                     TcgStop::ReachedTargetLinear
                 } else {
                     TcgStop::ReachedTargetSuperlinear
@@ -694,7 +717,7 @@ pub fn solve<P: Problem>(
             problem.prepare_model();
             model_ready = true;
         }
-        let (tcg_stop, inner) = tcg.solve(problem, &grad, radius, settings, max_inner);
+        let (tcg_stop, inner) = tcg.solve(problem, &grad, radius, settings, max_inner, grad_tol);
         problem.subproblem_solved(tcg_stop, inner);
         total_inner += inner;
         let x_prop = problem.retract(&x, &tcg.eta);

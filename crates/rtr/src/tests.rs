@@ -306,3 +306,49 @@ fn steps_below_the_cost_rounding_are_judged_by_the_gradient() {
     );
     assert_eq!(p.linearizations, 1 + 2 * r.iterations);
 }
+
+#[test]
+fn the_finishing_target_ends_the_solve_one_iteration_sooner() {
+    // Without a preconditioner tCG gains little per step, so the paper's kappa stops the last
+    // subproblems well short of the tolerance.
+    let run = |tcg_finish: bool| {
+        let mut p = problem(60, false);
+        let x0: Vec<f64> = (0..60).map(|k| 1.0 + (k as f64).sin()).collect();
+        let x0 = p.retract(&x0, &vec![0.0; 60]);
+        let s = Settings {
+            grad_tol: 1e-7,
+            tcg_finish,
+            ..Settings::default()
+        };
+        let r = solve(&mut p, x0, &s, &mut Silent).unwrap();
+        (r, min_eigenvalue(&p.a), s)
+    };
+    let (paper, lambda, _) = run(false);
+    let (finish, _, s) = run(true);
+    for r in [&paper, &finish] {
+        assert_eq!(r.stop, StopReason::GradientTolerance);
+        assert!((r.cost - lambda).abs() < 1e-12, "{} vs {lambda}", r.cost);
+    }
+    assert!(
+        finish.iterations < paper.iterations,
+        "{} vs {} iterations",
+        finish.iterations,
+        paper.iterations
+    );
+    // The rule acts only within reach of the tolerance, so both runs agree until it first does,
+    // and it ends the solve.
+    let first = finish
+        .history
+        .iter()
+        .position(|h| h.tcg_stop == Some(TcgStop::ReachedTolerance))
+        .expect("the finishing target was reached");
+    assert_eq!(first, finish.iterations, "it ends the last subproblem");
+    let g = finish.history[first - 1].grad_norm;
+    assert!(
+        s.kappa * s.kappa * g <= 0.5 * s.grad_tol,
+        "started at |grad| {g}"
+    );
+    for (a, b) in paper.history[..first].iter().zip(&finish.history[..first]) {
+        assert_eq!((a.cost, a.inner_iterations), (b.cost, b.inner_iterations));
+    }
+}
