@@ -242,9 +242,9 @@ pub enum LinearSolver {
     Cholesky,
     /// Inexact LM: CG preconditioned by one smoothed-aggregation V-cycle of the damped matrix
     /// ([`posegraph::amg`], the map's rigid motions as near-null space), stopped at the relative
-    /// residual `eta_k = min(AMG_MAX_FORCING, max(sqrt(|g_k| / |g_0|), grad_tol / (2 |g_k|)))`
-    /// (Eisenstat & Walker's forcing: loose far from the minimum, tight near it, but no tighter
-    /// than reaching the gradient tolerance needs). A successful step may divide the damping by up
+    /// residual `eta_k = max(min(AMG_MAX_FORCING, sqrt(|g_k| / |g_0|)), grad_tol / (2 |g_k|))`
+    /// ([`amg_forcing`]: Eisenstat & Walker's forcing, loose far from the minimum, tight near it,
+    /// but no tighter than reaching the gradient tolerance needs). A successful step may divide the damping by up
     /// to 10 ([`AMG_DAMPING_DECREASE`]; 3 with Cholesky). The poses are renumbered for memory
     /// locality.
     Amg,
@@ -261,10 +261,26 @@ impl LinearSolver {
     }
 }
 
-/// The loosest relative residual of a [`LinearSolver::Amg`] step. Measured at 10^6 poses: 0.01
-/// takes 14 iterations and 107 CG steps (solve 89 s), 0.1 takes 20 and 102 (104 s, with
-/// rejected steps); at 10^5 the two are within noise (4.0-4.8 s).
+/// The loosest relative residual of a [`LinearSolver::Amg`] step, unless a looser one already
+/// reaches the gradient tolerance ([`amg_forcing`]). Measured at 10^6 poses: 0.01 takes 14
+/// iterations and 107 CG steps (solve 89 s), 0.1 takes 20 and 102 (104 s, with rejected steps);
+/// at 10^5 the two are within noise (4.0-4.8 s).
 pub const AMG_MAX_FORCING: f64 = 0.01;
+
+/// The relative residual to which CG solves a [`LinearSolver::Amg`] step at gradient norm `gnorm`
+/// (`g0` at the start): Eisenstat & Walker's `sqrt(|g_k| / |g_0|)`, at most [`AMG_MAX_FORCING`],
+/// but no tighter than `grad_tol / (2 |g_k|)`, which puts the model's gradient at half the
+/// tolerance: in the last iteration that floor is looser than the cap (at 10^6 poses 0.27 from
+/// |grad| 1.9e-2, where the cap took 9 CG steps), and tighter solves there only overshoot. Then
+/// `tighten` (at most 1, after poorly predicted steps) and [`AMG_MIN_FORCING`] apply.
+pub fn amg_forcing(gnorm: f64, g0: f64, grad_tol: f64, tighten: f64) -> f64 {
+    let eisenstat_walker = (gnorm / g0.max(f64::MIN_POSITIVE)).sqrt();
+    (eisenstat_walker
+        .min(AMG_MAX_FORCING)
+        .max(0.5 * grad_tol / gnorm)
+        * tighten)
+        .max(AMG_MIN_FORCING)
+}
 
 /// The tightest relative residual of a [`LinearSolver::Amg`] step. After a step whose cost
 /// decrease is under a quarter of the model's (or rejected) the forcing is tightened tenfold, down
@@ -746,12 +762,7 @@ pub fn solve(
         };
         // Eisenstat & Walker's forcing, but no tighter than the gradient tolerance needs, tightened
         // while the model predicts the cost poorly.
-        let eta = ((gnorm / g0.max(f64::MIN_POSITIVE))
-            .sqrt()
-            .max(0.5 * grad_tol / gnorm)
-            .min(AMG_MAX_FORCING)
-            * tighten)
-            .max(AMG_MIN_FORCING);
+        let eta = amg_forcing(gnorm, g0, grad_tol, tighten);
         let step = normal.solve(&diag, lambda, &g, &mut delta, null, eta, &mut prof);
         factorizations += 1;
         let predicted = match step {

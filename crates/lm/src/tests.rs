@@ -274,3 +274,18 @@ fn rejected_steps_restore_the_model_and_the_reported_cost_is_the_cost_of_the_est
     }
     assert!((minima[0] - minima[1]).abs() <= 1e-9 * minima[0]);
 }
+
+#[test]
+fn the_multigrid_forcing_is_capped_except_where_the_tolerance_needs_less() {
+    let (g0, tol) = (1e6, 1e-2);
+    // Far from the minimum: Eisenstat & Walker's term, capped.
+    assert_eq!(amg_forcing(1e5, g0, tol, 1.0), AMG_MAX_FORCING);
+    assert!((amg_forcing(1e4, g0 * 1e6, tol, 1.0) - 1e-4).abs() < 1e-18);
+    // Near it: a model gradient of half the tolerance, however loose that is.
+    let eta = amg_forcing(2e-2, g0, tol, 1.0);
+    assert!((eta - 0.25).abs() < 1e-15, "{eta}");
+    assert!((eta * 2e-2 - 0.5 * tol).abs() < 1e-15);
+    // Poorly predicted steps tighten it, down to the floor.
+    assert!((amg_forcing(2e-2, g0, tol, 0.1) - 0.025).abs() < 1e-15);
+    assert_eq!(amg_forcing(1e-3 * g0, g0, tol, 1e-9), AMG_MIN_FORCING);
+}
