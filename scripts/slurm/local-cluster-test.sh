@@ -6,7 +6,8 @@
 #   scripts/slurm/local-cluster-test.sh [pgo binary]      (from the repository root)
 #
 # The cluster's configuration, state and logs live in a temporary folder (SLURM_CONF points there;
-# nothing under /etc/slurm is touched); the daemons it started are stopped by their PIDs on exit.
+# nothing under /etc/slurm is touched); the daemons it started are stopped by their PIDs on exit,
+# and the folder is removed unless the test failed.
 set -euo pipefail
 pgo=$(realpath "${1:-target/release/pgo}")
 data=$(realpath ../shared/datasets/planar_pgo)
@@ -46,9 +47,12 @@ export SLURM_CONF=$tmp/slurm.conf
 
 pids=()
 stop() {
+  local rc=$?
   for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
   sleep 1
   for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done
+  # The folder is kept only when the test failed, for its logs.
+  if [ "$rc" -eq 0 ]; then rm -rf "$tmp"; else echo "slurm test folder kept: $tmp" >&2; fi
 }
 trap stop EXIT
 

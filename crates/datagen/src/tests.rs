@@ -147,6 +147,7 @@ fn same_seed_same_bytes_different_seed_different_bytes() {
     assert_eq!(m["trials"]["Grid1000_2"]["sigma_w"].as_f64(), Some(1e-2));
     let g = posegraph::parse_g2o(&a[1][..], "g", &Default::default()).unwrap();
     assert_eq!(g.num_vertices(), 1000);
+    let _ = std::fs::remove_dir_all(&base);
 }
 
 #[test]

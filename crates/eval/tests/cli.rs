@@ -1,6 +1,6 @@
 //! The `pgo` binary end to end: one-line JSON summaries, files written, errors on stderr.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn data(name: &str) -> String {
@@ -26,9 +26,28 @@ fn summary(out: &Output) -> serde_json::Value {
     serde_json::from_str(last).unwrap_or_else(|e| panic!("last line is not JSON ({e}): {last}"))
 }
 
+/// A path in this test process's scratch folder, under cargo's `target/tmp` (not the system's
+/// temporary folder, which would collect one folder per run); the folders of earlier runs whose
+/// process is gone are removed on first use.
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pgo-cli-test-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let d = DIR.get_or_init(|| {
+        let root = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+        if let Ok(entries) = std::fs::read_dir(&root) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let pid = name
+                    .strip_prefix("pgo-cli-test-")
+                    .and_then(|p| p.parse::<u32>().ok());
+                if pid.is_some_and(|p| !Path::new(&format!("/proc/{p}")).exists()) {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+        let d = root.join(format!("pgo-cli-test-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    });
     d.join(name)
 }
 
