@@ -244,9 +244,9 @@ pub enum LinearSolver {
     /// ([`posegraph::amg`], the map's rigid motions as near-null space), stopped at the relative
     /// residual `eta_k = max(min(AMG_MAX_FORCING, sqrt(|g_k| / |g_0|)), grad_tol / (2 |g_k|))`
     /// ([`amg_forcing`]: Eisenstat & Walker's forcing, loose far from the minimum, tight near it,
-    /// but no tighter than reaching the gradient tolerance needs). A successful step may divide the damping by up
-    /// to 10 ([`AMG_DAMPING_DECREASE`]; 3 with Cholesky). The poses are renumbered for memory
-    /// locality.
+    /// but no tighter than reaching the gradient tolerance needs). A successful step may divide
+    /// the damping by up to 10 ([`AMG_DAMPING_DECREASE`]; 3 with Cholesky). The poses are
+    /// renumbered for memory locality.
     Amg,
 }
 

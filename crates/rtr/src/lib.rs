@@ -140,8 +140,8 @@ pub struct Settings {
     /// where the paper's `kappa` would stop it short and leave one more outer iteration (one more
     /// linearization and preconditioner, and a new tCG solve from zero). Default `false`, the
     /// paper's rule, which SE-Sync's staircase keeps (with this on, its polished Grid1000_5
-    /// estimate moves off SE-Sync C++'s and more tCG steps are taken on 12 of 15 published trials);
-    /// PUDQ-RTR turns it on (`pudq_pgo::PgoSettings`).
+    /// estimate moves off SE-Sync C++'s, and its tCG steps change on most published trials, e.g.
+    /// M3500_5 721 -> 847); PUDQ-RTR turns it on (`pudq_pgo::PgoSettings`).
     pub tcg_finish: bool,
 }
 
