@@ -100,6 +100,13 @@ impl Preconditioner {
 /// factorization (see `PudqPgo::build_cholesky`).
 pub const LAG_MAX_INNER: usize = 2;
 
+/// The multigrid hierarchy is kept (not recomputed at the new point) while no pose has rotated by
+/// more than this (radians) since the point it was computed at: at the end of a solve, where the
+/// map no longer moves. (The cost's change does not tell: a bending of the whole map moves poses by
+/// 6.5e-4 rad for 4.6e-8 of the cost at 10^6 poses, and a hierarchy kept across it took 15 tCG
+/// steps for a step that barely lowered the gradient.) See README, "Large maps", session 19.
+pub const AMG_KEEP_MAX_ROTATION: f64 = 1e-4;
+
 /// Settings of PUDQ-RTR: the trust-region parameters (paper defaults) and the modelling choices.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PgoSettings {
@@ -195,6 +202,8 @@ pub struct PudqPgo {
     pub amg_settings: AmgSettings,
     /// The slots of the multigrid's finest matrix.
     amg_slots: Option<AmgSlots>,
+    /// The rotations `(x0, x1)` of the point the hierarchy was computed at.
+    amg_rotations: Vec<[f64; 2]>,
 }
 
 /// What the model at one point keeps: the tangent-basis Jacobians of every edge and, for the
@@ -204,6 +213,8 @@ struct Linearization {
     jac_i: Vec<Matrix3<f64>>,
     jac_j: Vec<Matrix3<f64>>,
     rigid: Vec<Matrix3<f64>>,
+    /// The rotation part `(x0, x1) = (cos, sin)` of each vertex's half angle (multigrid only).
+    rotations: Vec<[f64; 2]>,
 }
 
 /// Where a block of [`PudqPgo::gauss_newton_blocks`] goes: the diagonal of a free vertex, or the
@@ -299,6 +310,7 @@ impl PudqPgo {
             amg: None,
             amg_settings: AmgSettings::default(),
             amg_slots: None,
+            amg_rotations: Vec::new(),
         })
     }
 
@@ -394,7 +406,9 @@ impl PudqPgo {
             lin.jac_j[k] = jb;
         }
         lin.rigid.clear();
+        lin.rotations.clear();
         if self.preconditioner == Preconditioner::Amg {
+            lin.rotations.extend(x.iter().map(|p| [p.0[0], p.0[1]]));
             // d/de (Exp_1(e) (+) x_v) = Q_R(x_v) E_1: the global left action leaves every residual
             // unchanged, so these are the Gauss-Newton matrix's null vectors (up to the anchor).
             let e1 = Pudq::identity().tangent_basis();
@@ -468,9 +482,19 @@ impl rtr::Problem for PudqPgo {
     fn step_rejected(&mut self) {
         // A lagged factor may be why the step failed (near the solution the model decrease is close
         // to the cost's rounding, and an inexact step does not resolve it): factor this point.
-        if self.preconditioner == Preconditioner::Cholesky && !self.factor_current {
-            self.settled = false;
-            self.build_cholesky();
+        if self.factor_current {
+            return;
+        }
+        match self.preconditioner {
+            Preconditioner::Cholesky => {
+                self.settled = false;
+                self.build_cholesky();
+            }
+            Preconditioner::Amg => {
+                self.amg_rotations.clear();
+                self.build_amg();
+            }
+            _ => {}
         }
     }
 
@@ -578,7 +602,17 @@ impl PudqPgo {
     /// steps with the first point's prolongators; at 10^6 stale coarse levels on boundary steps
     /// give rho -1.5 and the radius collapses).
     fn build_amg(&mut self) {
+        // |sin(half-angle change)| of each pose: the double cover's sign does not matter.
+        let half = (0.5 * AMG_KEEP_MAX_ROTATION).sin();
+        let unmoved = self.amg_rotations.len() == self.lin.rotations.len()
+            && (self.amg_rotations.iter().zip(&self.lin.rotations))
+                .all(|(a, b)| (a[0] * b[1] - a[1] * b[0]).abs() <= half);
+        if self.amg.is_some() && unmoved {
+            return;
+        }
         self.factorizations += 1;
+        self.factor_current = true;
+        self.amg_rotations.clone_from(&self.lin.rotations);
         let rigid = std::mem::take(&mut self.lin.rigid);
         let built = match (self.amg.take(), self.amg_slots.take()) {
             // The new values are written into the hierarchy's own finest matrix.

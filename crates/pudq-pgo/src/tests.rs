@@ -422,3 +422,46 @@ fn a_trial_point_is_linearized_aside_and_made_current_on_acceptance() {
         assert!(!p.factor_current);
     }
 }
+
+#[test]
+fn the_multigrid_is_kept_only_while_no_pose_has_rotated() {
+    let (g, init) = random_graph(40, 30, 12);
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    p.amg_settings.coarse_blocks = 4;
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let mut grad = vec![0.0; p.tangent_len()];
+    let mut at = |p: &mut PudqPgo, x: &[Pudq]| {
+        p.linearize(&x.to_vec(), &mut grad);
+        p.prepare_model();
+        p.factorizations
+    };
+    assert_eq!(at(&mut p, &x), 1);
+    // A pure translation, and a rotation just inside the bound (either sign of the double cover).
+    let mut moved = x.clone();
+    moved[7] = Pudq::from_pose(&Pose2::new(init[7].x + 0.3, init[7].y, init[7].theta));
+    moved[9] = Pudq(-moved[9].0);
+    moved[11] = Pudq::from_pose(&Pose2::new(
+        init[11].x,
+        init[11].y,
+        init[11].theta + 0.9 * AMG_KEEP_MAX_ROTATION,
+    ));
+    assert_eq!(at(&mut p, &moved), 1);
+    // One pose rotated past it: a fresh hierarchy, which then judges the next points.
+    moved[11] = Pudq::from_pose(&Pose2::new(
+        init[11].x,
+        init[11].y,
+        init[11].theta + 1.1 * AMG_KEEP_MAX_ROTATION,
+    ));
+    assert_eq!(at(&mut p, &moved), 2);
+    assert_eq!(at(&mut p, &moved), 2);
+    // A rejected step with a kept hierarchy gets a fresh one at the point.
+    let mut near = moved.clone();
+    near[3] = Pudq::from_pose(&Pose2::new(init[3].x, init[3].y - 0.2, init[3].theta));
+    p.linearize(&near, &mut grad);
+    p.prepare_model();
+    assert_eq!(p.factorizations, 2);
+    p.step_rejected();
+    assert_eq!(p.factorizations, 3);
+    p.step_rejected();
+    assert_eq!(p.factorizations, 3);
+}
