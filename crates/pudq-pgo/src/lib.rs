@@ -195,7 +195,8 @@ pub struct PudqPgo {
     /// Whether the last subproblem ended inside the trust region within
     /// [`LAG_MAX_INNER`] tCG steps (the iterates have settled).
     settled: bool,
-    /// Whether the factor is of the current point's Gauss-Newton matrix.
+    /// Whether the factor (or the multigrid hierarchy) is of the current point's Gauss-Newton
+    /// matrix.
     factor_current: bool,
     amg: Option<Amg<3>>,
     /// Settings of the multigrid hierarchy.
@@ -480,8 +481,9 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn step_rejected(&mut self) {
-        // A lagged factor may be why the step failed (near the solution the model decrease is close
-        // to the cost's rounding, and an inexact step does not resolve it): factor this point.
+        // A lagged factor or kept hierarchy may be why the step failed (near the solution the model
+        // decrease is close to the cost's rounding, and an inexact step does not resolve it): factor
+        // this point, or compute its hierarchy.
         if self.factor_current {
             return;
         }
@@ -600,7 +602,9 @@ impl PudqPgo {
     /// point, is kept: [`Amg::rebuild_in_place`]). A lagged hierarchy is a poor preconditioner,
     /// because the near-null space moves with the poses (measured at 10^5: 172 instead of 60 tCG
     /// steps with the first point's prolongators; at 10^6 stale coarse levels on boundary steps
-    /// give rho -1.5 and the radius collapses).
+    /// give rho -1.5 and the radius collapses), except once the map has stopped moving: the
+    /// hierarchy is kept while no pose has rotated by more than [`AMG_KEEP_MAX_ROTATION`] since its
+    /// point.
     fn build_amg(&mut self) {
         // |sin(half-angle change)| of each pose: the double cover's sign does not matter.
         let half = (0.5 * AMG_KEEP_MAX_ROTATION).sin();
