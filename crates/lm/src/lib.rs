@@ -760,8 +760,6 @@ pub fn solve(
             }
             blocks
         };
-        // Eisenstat & Walker's forcing, but no tighter than the gradient tolerance needs, tightened
-        // while the model predicts the cost poorly.
         let eta = amg_forcing(gnorm, g0, grad_tol, tighten);
         let step = normal.solve(&diag, lambda, &g, &mut delta, null, eta, &mut prof);
         factorizations += 1;

@@ -493,6 +493,7 @@ impl rtr::Problem for PudqPgo {
                 self.build_cholesky();
             }
             Preconditioner::Amg => {
+                // No record of the hierarchy's point: `build_amg` computes a fresh one.
                 self.amg_rotations.clear();
                 self.build_amg();
             }
