@@ -54,6 +54,7 @@ pub struct BlockPattern<const B: usize> {
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
     llt: Arc<SymbolicCholesky<usize>>,
+    assembly: Assembly,
 }
 
 /// Values of the blocks of a [`BlockPattern`], in slot order.
@@ -238,13 +239,185 @@ impl<const B: usize> BlockPatternBuilder<B> {
             )
         }
         .map_err(|e| format!("{e:?}"))?;
+        let assembly = Assembly::new::<B>(self.nblocks, &self.pairs, &llt);
         Ok(BlockPattern {
             nblocks: self.nblocks,
             pairs: self.pairs,
             symbolic,
             argsort,
             llt: Arc::new(llt),
+            assembly,
         })
+    }
+}
+
+/// The lower triangle of a [`BlockPattern`] as faer's numeric kernels read it: permuted into the
+/// factor's ordering, on the side the kernel takes (lower for a supernodal factor, upper for a
+/// simplicial one), each column's entries in the order faer's `permute_self_adjoint_to_unsorted`
+/// writes them. Each factorization then fills the kernel's input from the [`BlockValues`] in one
+/// pass, where `factorize_numeric_llt` first gathers the values into a new unpermuted matrix (an
+/// allocation and a copy of its pattern) and then permutes it. The same values into the same
+/// layout, so the factor is faer's bit for bit; a pair repeated three or more times is summed in
+/// slot order, which may differ from faer's in the rounding.
+#[derive(Clone)]
+struct Assembly {
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    /// Per entry of the permuted matrix, the index into [`BlockValues::vals`] of its (first)
+    /// value, with [`Assembly::MIRRORED`] when the entry moved to the other triangle (and is
+    /// conjugated).
+    src: Vec<usize>,
+    /// The values of repeated pairs after the first, `(entry, src)`, in summation order.
+    repeated: Vec<(usize, usize)>,
+}
+
+impl Assembly {
+    const MIRRORED: usize = 1 << (usize::BITS - 1);
+
+    /// The plan for a pattern of `B x B` blocks `pairs` (in slot order, `(row, col)` with `row >=
+    /// col`; values laid out by [`slot_offsets`]) under `llt`'s ordering.
+    fn new<const B: usize>(
+        nblocks: usize,
+        pairs: &[(usize, usize)],
+        llt: &SymbolicCholesky<usize>,
+    ) -> Self {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        let (offsets, _) = slot_offsets::<B>(pairs);
+        // The slots by block column, then block row, repeated pairs in slot order (two stable
+        // counting sorts): within each scalar column faer's unpermuted order is then the slots'
+        // rows in turn.
+        let by = |key: &dyn Fn(usize) -> usize, slots: &[usize]| {
+            let mut start = vec![0usize; nblocks + 1];
+            slots.iter().for_each(|&s| start[key(s) + 1] += 1);
+            (0..nblocks).for_each(|b| start[b + 1] += start[b]);
+            let mut out = vec![0usize; slots.len()];
+            for &s in slots {
+                out[start[key(s)]] = s;
+                start[key(s)] += 1;
+            }
+            out
+        };
+        let all: Vec<usize> = (0..pairs.len()).collect();
+        let sorted = by(&|s| pairs[s].1, &by(&|s| pairs[s].0, &all));
+        // Runs of one pair (repeated pairs share a run), in that order.
+        let mut runs: Vec<(usize, usize)> = Vec::with_capacity(sorted.len());
+        for (k, &s) in sorted.iter().enumerate() {
+            match runs.last_mut() {
+                Some(run) if pairs[sorted[run.0]] == pairs[s] => run.1 = k + 1,
+                _ => runs.push((k, k + 1)),
+            }
+        }
+        // The unique entries in faer's order, each as (new row, new col, first value), and the
+        // repeated pairs' further values as (entry, value).
+        let lower = matches!(llt.raw(), SymbolicCholeskyRaw::Supernodal(_));
+        let perm_inv = llt.perm().map(|p| p.arrays().1);
+        let new = |i: usize| perm_inv.map_or(i, |inv| inv[i]);
+        let mut entries: Vec<(usize, usize, usize)> = Vec::with_capacity(pairs.len() * B * B);
+        let mut further = Vec::new();
+        let mut first_run = 0;
+        while first_run < runs.len() {
+            let cb = pairs[sorted[runs[first_run].0]].1;
+            let column = first_run
+                ..first_run
+                    + runs[first_run..]
+                        .iter()
+                        .take_while(|run| pairs[sorted[run.0]].1 == cb)
+                        .count();
+            for c in 0..B {
+                let j = new(cb * B + c);
+                for &(start, end) in &runs[column.clone()] {
+                    let rb = pairs[sorted[start]].0;
+                    for r in if rb == cb { c } else { 0 }..B {
+                        let i = new(rb * B + r);
+                        let kept = if lower { i >= j } else { i <= j };
+                        let mirrored = if kept { 0 } else { Self::MIRRORED };
+                        let (row, col) = if kept { (i, j) } else { (j, i) };
+                        let local = slot_entry::<B>(rb == cb, r, c);
+                        for &s in &sorted[start + 1..end] {
+                            further.push((entries.len(), (offsets[s] + local) | mirrored));
+                        }
+                        entries.push((row, col, (offsets[sorted[start]] + local) | mirrored));
+                    }
+                }
+            }
+            first_run = column.end;
+        }
+        let n = nblocks * B;
+        let mut col_ptr = vec![0usize; n + 1];
+        entries.iter().for_each(|e| col_ptr[e.1 + 1] += 1);
+        (0..n).for_each(|j| col_ptr[j + 1] += col_ptr[j]);
+        let mut next = col_ptr.clone();
+        let mut row_idx = vec![0usize; entries.len()];
+        let mut src = vec![0usize; entries.len()];
+        let mut at = vec![0usize; if further.is_empty() { 0 } else { entries.len() }];
+        for (u, &(row, col, first)) in entries.iter().enumerate() {
+            let p = next[col];
+            next[col] += 1;
+            row_idx[p] = row;
+            src[p] = first;
+            if let Some(a) = at.get_mut(u) {
+                *a = p;
+            }
+        }
+        let mut repeated: Vec<(usize, usize)> =
+            further.into_iter().map(|(u, v)| (at[u], v)).collect();
+        repeated.sort_by_key(|&(p, _)| p);
+        Assembly {
+            col_ptr,
+            row_idx,
+            src,
+            repeated,
+        }
+    }
+
+    /// The permuted matrix's values from the blocks' values `vals`, into `out`.
+    fn fill<T: ComplexField>(&self, vals: &[T], out: &mut Vec<T>) {
+        use faer::traits::math_utils::{add, conj, copy};
+        // conj(a) + conj(b) is conj(a + b) exactly: the sum's rounding is symmetric.
+        let value = |s: usize| {
+            let v = &vals[s & !Self::MIRRORED];
+            if s & Self::MIRRORED != 0 {
+                conj(v)
+            } else {
+                copy(v)
+            }
+        };
+        out.clear();
+        out.extend(self.src.iter().map(|&s| value(s)));
+        for &(p, s) in &self.repeated {
+            out[p] = add(&out[p], &value(s));
+        }
+    }
+
+    /// The number of values the blocks hold.
+    fn values(&self) -> usize {
+        self.src.len() + self.repeated.len()
+    }
+}
+
+/// Where each slot's values start in [`BlockValues::vals`] (`B(B+1)/2` for a diagonal block's lower
+/// triangle, `B*B` for another), followed by the total, and whether each slot is diagonal.
+fn slot_offsets<const B: usize>(pairs: &[(usize, usize)]) -> (Vec<usize>, Vec<bool>) {
+    let mut offsets = Vec::with_capacity(pairs.len() + 1);
+    let mut diag = Vec::with_capacity(pairs.len());
+    let mut o = 0;
+    for &(r, c) in pairs {
+        offsets.push(o);
+        diag.push(r == c);
+        o += if r == c { B * (B + 1) / 2 } else { B * B };
+    }
+    offsets.push(o);
+    (offsets, diag)
+}
+
+/// The position of entry `(r, c)` of a block among its values: a diagonal block's lower triangle
+/// column by column, another block column-major ([`BlockValues::add`]'s layout).
+fn slot_entry<const B: usize>(diagonal: bool, r: usize, c: usize) -> usize {
+    if diagonal {
+        // The columns before c hold B, B - 1, ... values.
+        c * B - c * c.saturating_sub(1) / 2 + r - c
+    } else {
+        c * B + r
     }
 }
 
@@ -673,16 +846,10 @@ impl<const B: usize> BlockPattern<B> {
 
     /// Zeroed values for this pattern.
     pub fn values(&self) -> BlockValues<B> {
-        let mut offsets = Vec::with_capacity(self.pairs.len());
-        let mut diag = Vec::with_capacity(self.pairs.len());
-        let mut o = 0;
-        for &(r, c) in &self.pairs {
-            offsets.push(o);
-            diag.push(r == c);
-            o += if r == c { B * (B + 1) / 2 } else { B * B };
-        }
+        let (mut offsets, diag) = slot_offsets::<B>(&self.pairs);
+        let total = offsets.pop().unwrap_or(0);
         BlockValues {
-            vals: vec![0.0; o],
+            vals: vec![0.0; total],
             offsets,
             diag,
         }
@@ -706,8 +873,7 @@ impl<const B: usize> BlockPattern<B> {
         if !Arc::ptr_eq(&self.llt, &f.symbolic) {
             *f = SpdFactor::new(self.llt.clone());
         }
-        let m = self.matrix(values);
-        f.factor_matrix(m.as_ref())
+        f.factor_assembled(&self.assembly, &values.vals)
     }
 }
 
@@ -725,10 +891,15 @@ impl BlockPattern<1> {
     /// The Cholesky factor of the Hermitian positive definite matrix of this (scalar) pattern with
     /// complex values `vals` (as in [`BlockPattern::solve_hermitian`]).
     pub fn factor_hermitian(&self, vals: &[c64]) -> Result<SpdFactor<c64>, String> {
-        let m = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, vals)
-            .map_err(|e| format!("{e:?}"))?;
+        if vals.len() != self.assembly.values() {
+            return Err(format!(
+                "{} values for a pattern of {} entries",
+                vals.len(),
+                self.assembly.values()
+            ));
+        }
         let mut f = SpdFactor::<c64>::new(self.llt.clone());
-        f.factor_matrix(m.as_ref())?;
+        f.factor_assembled(&self.assembly, vals)?;
         Ok(f)
     }
 }
@@ -738,6 +909,8 @@ impl BlockPattern<1> {
 pub struct SpdFactor<T = f64> {
     symbolic: Arc<SymbolicCholesky<usize>>,
     numeric: Vec<T>,
+    /// The permuted matrix's values, the numeric kernel's input ([`Assembly::fill`]).
+    input: Vec<T>,
     scratch: MemBuffer,
     valid: bool,
     /// Fixed at creation, so the scratch always fits.
@@ -746,34 +919,73 @@ pub struct SpdFactor<T = f64> {
 
 impl<T: ComplexField + Default + Clone> SpdFactor<T> {
     fn new(symbolic: Arc<SymbolicCholesky<usize>>) -> Self {
+        use faer::sparse::linalg::cholesky::{SymbolicCholeskyRaw, simplicial, supernodal};
         let numeric = vec![T::default(); symbolic.len_val()];
         let par = parallelism();
-        let req = symbolic.factorize_numeric_llt_scratch::<T>(par, Default::default());
+        let req = match symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(_) => {
+                simplicial::factorize_simplicial_numeric_llt_scratch::<usize, T>(symbolic.nrows())
+            }
+            SymbolicCholeskyRaw::Supernodal(s) => {
+                supernodal::factorize_supernodal_numeric_llt_scratch::<usize, T>(
+                    s,
+                    par,
+                    Default::default(),
+                )
+            }
+        };
         SpdFactor {
             symbolic,
             numeric,
+            input: Vec::new(),
             scratch: MemBuffer::new(req),
             valid: false,
             par,
         }
     }
 
-    /// Factors `m` (lower triangle, the symbolic analysis's pattern) into this factor's buffers.
-    fn factor_matrix(&mut self, m: SparseColMatRef<'_, usize, T>) -> Result<(), String> {
+    /// Factors the matrix whose blocks' values are `vals` (in `assembly`'s pattern, which the
+    /// symbolic analysis was made for) into this factor's buffers: faer's numeric kernel on the
+    /// matrix permuted by [`Assembly::fill`], as `factorize_numeric_llt` would call it.
+    fn factor_assembled(&mut self, assembly: &Assembly, vals: &[T]) -> Result<(), String> {
+        use faer::sparse::linalg::cholesky::{SymbolicCholeskyRaw, simplicial, supernodal};
         self.valid = false;
-        self.symbolic
-            .factorize_numeric_llt::<T>(
+        assembly.fill(vals, &mut self.input);
+        let n = self.symbolic.nrows();
+        // SAFETY: `Assembly::new` built the pattern for this symbolic analysis: row indices below
+        // `n`, column pointers non-decreasing up to the number of entries, no entry twice.
+        let pattern = unsafe {
+            faer::sparse::SymbolicSparseColMatRef::new_unchecked(
+                n,
+                n,
+                &assembly.col_ptr,
+                None,
+                &assembly.row_idx,
+            )
+        };
+        let a = SparseColMatRef::new(pattern, &self.input);
+        let stack = MemStack::new(&mut self.scratch);
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => simplicial::factorize_simplicial_numeric_llt(
                 &mut self.numeric,
-                m,
-                Side::Lower,
+                a,
                 Default::default(),
+                s,
+                stack,
+            )
+            .map(|_| ()),
+            SymbolicCholeskyRaw::Supernodal(s) => supernodal::factorize_supernodal_numeric_llt(
+                &mut self.numeric,
+                a,
+                Default::default(),
+                s,
                 self.par,
-                MemStack::new(&mut self.scratch),
+                stack,
                 Default::default(),
             )
-            .map_err(|e| {
-                format!("sparse Cholesky failed (matrix not positive definite?): {e:?}")
-            })?;
+            .map(|_| ()),
+        }
+        .map_err(|e| format!("sparse Cholesky failed (matrix not positive definite?): {e:?}"))?;
         self.valid = true;
         Ok(())
     }
@@ -1197,6 +1409,96 @@ mod tests {
             }
         }
         (pat.factor(&v).unwrap(), is_simplicial(&pat))
+    }
+
+    /// faer's own numeric factorization of `pat`'s matrix with values `vals` (its
+    /// `factorize_numeric_llt`, which gathers and permutes the matrix itself).
+    fn faer_factor<T: ComplexField + Default + Clone, const B: usize>(
+        pat: &BlockPattern<B>,
+        vals: &[T],
+    ) -> Vec<T> {
+        let m = SparseColMat::new_from_argsort(pat.symbolic.clone(), &pat.argsort, vals).unwrap();
+        let mut numeric = vec![T::default(); pat.llt.len_val()];
+        let req = pat
+            .llt
+            .factorize_numeric_llt_scratch::<T>(Par::Seq, Default::default());
+        pat.llt
+            .factorize_numeric_llt(
+                &mut numeric,
+                m.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut MemBuffer::new(req)),
+                Default::default(),
+            )
+            .unwrap();
+        numeric
+    }
+
+    #[test]
+    fn the_assembled_matrix_factors_as_faers_own_permutation_does_bit_for_bit() {
+        // A 30x30 grid with diagonal links, every tenth pair pushed twice (once reversed), under
+        // each ordering path (the block AMD expanded, faer's scalar AMD) and both kinds of factor
+        // (faer's choice is supernodal here).
+        for (simplicial, ordering) in [
+            (true, Ordering::Amd),
+            (false, Ordering::Amd),
+            (true, Ordering::AutoScalarAmd),
+            (false, Ordering::AutoScalarAmd),
+        ] {
+            let side = 30;
+            let mut pairs = grid_pairs(side, true);
+            let repeated: Vec<_> = pairs.iter().step_by(10).map(|&(a, c)| (c, a)).collect();
+            pairs.extend(repeated);
+            let mut b = BlockPatternBuilder::<3>::new(side * side)
+                .ordering(ordering)
+                .simplicial(simplicial);
+            let slots: Vec<_> = pairs
+                .iter()
+                .map(|&(a, c)| b.push_off_diagonal(a, c))
+                .collect();
+            let pat = b.build().unwrap();
+            assert_eq!(is_simplicial(&pat), simplicial);
+            let mut v = pat.values();
+            for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+                let m = SMatrix::<f64, 3, 3>::from_fn(|r, q| {
+                    -0.1 - 0.01 * ((k + 3 * r + 7 * q) % 11) as f64
+                });
+                v.add(slot, &if t { m.transpose() } else { m });
+                for i in [a, c] {
+                    let d = SMatrix::<f64, 3, 3>::from_fn(|r, q| if r == q { 2.0 } else { 0.05 });
+                    v.add(pat.diagonal(i), &(d * grid_diagonal(k)));
+                }
+            }
+            let f = pat.factor(&v).unwrap();
+            assert!(
+                f.numeric == faer_factor(&pat, &v.vals),
+                "{simplicial} {ordering:?}"
+            );
+            // Complex Hermitian values on the scalar pattern: mirrored entries are conjugated.
+            let mut b = BlockPatternBuilder::<1>::new(side * side)
+                .ordering(ordering)
+                .simplicial(simplicial);
+            let slots: Vec<_> = pairs
+                .iter()
+                .map(|&(a, c)| b.push_off_diagonal(a, c))
+                .collect();
+            let pat = b.build().unwrap();
+            let mut vals = vec![c64::new(0.0, 0.0); pat.num_slots()];
+            for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
+                let z = grid_entry(k);
+                vals[slot] += if t { z.conj() } else { z };
+                for i in [a, c] {
+                    vals[pat.diagonal(i)] += c64::new(grid_diagonal(k), 0.0);
+                }
+            }
+            let f = pat.factor_hermitian(&vals).unwrap();
+            assert!(
+                f.numeric == faer_factor(&pat, &vals),
+                "{simplicial} {ordering:?}"
+            );
+        }
     }
 
     #[test]
