@@ -286,19 +286,9 @@ impl Assembly {
         // The slots by block column, then block row, repeated pairs in slot order (two stable
         // counting sorts): within each scalar column faer's unpermuted order is then the slots'
         // rows in turn.
-        let by = |key: &dyn Fn(usize) -> usize, slots: &[usize]| {
-            let mut start = vec![0usize; nblocks + 1];
-            slots.iter().for_each(|&s| start[key(s) + 1] += 1);
-            (0..nblocks).for_each(|b| start[b + 1] += start[b]);
-            let mut out = vec![0usize; slots.len()];
-            for &s in slots {
-                out[start[key(s)]] = s;
-                start[key(s)] += 1;
-            }
-            out
-        };
         let all: Vec<usize> = (0..pairs.len()).collect();
-        let sorted = by(&|s| pairs[s].1, &by(&|s| pairs[s].0, &all));
+        let by_row = counting_sort(&all, nblocks, |s| pairs[s].0);
+        let sorted = counting_sort(&by_row, nblocks, |s| pairs[s].1);
         // Runs of one pair (repeated pairs share a run), in that order.
         let mut runs: Vec<(usize, usize)> = Vec::with_capacity(sorted.len());
         for (k, &s) in sorted.iter().enumerate() {
@@ -393,6 +383,20 @@ impl Assembly {
     fn values(&self) -> usize {
         self.src.len() + self.repeated.len()
     }
+}
+
+/// `items` stably sorted by `key` (below `buckets`).
+fn counting_sort(items: &[usize], buckets: usize, key: impl Fn(usize) -> usize) -> Vec<usize> {
+    let mut start = vec![0usize; buckets + 1];
+    items.iter().for_each(|&s| start[key(s) + 1] += 1);
+    (0..buckets).for_each(|b| start[b + 1] += start[b]);
+    let mut out = vec![0usize; items.len()];
+    for &s in items {
+        let k = key(s);
+        out[start[k]] = s;
+        start[k] += 1;
+    }
+    out
 }
 
 /// Where each slot's values start in [`BlockValues::vals`] (`B(B+1)/2` for a diagonal block's lower
