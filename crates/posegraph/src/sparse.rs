@@ -1,8 +1,8 @@
 //! Block-sparse symmetric positive definite systems on faer's sparse Cholesky.
 //!
 //! The sparsity pattern (and faer's symbolic factorization with its fill-reducing ordering) is built
-//! once from the block pairs; each numeric factorization then only refills values, as faer intends
-//! (`SymbolicLlt` once, `Llt::try_new_with_symbolic` per iteration).
+//! once from the block pairs, with the matrix's layout in the factor's ordering (`Assembly`); each
+//! numeric factorization then only fills values into it and runs faer's numeric kernel.
 //!
 //! The fill-reducing ordering ([`Ordering`]): faer's approximate minimum degree or METIS's nested
 //! dissection (`NodeND`, built from source by `metis-sys`, after the blocks of low degree are
