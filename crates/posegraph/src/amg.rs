@@ -493,7 +493,9 @@ impl Default for AmgSettings {
 
 struct Level<const B: usize> {
     a: Bsr<B>,
-    /// The strict triangles of `a`, which the forward and backward sweeps read alone.
+    /// The strict triangles of `a`, which the forward and backward sweeps read alone (the upper
+    /// one only from a third sweep per side on, so with the default two it is not kept: at 10^6
+    /// poses 160 MB at the finest level and 116 MB at level 1).
     lower: Bsr<B>,
     upper: Bsr<B>,
     dinv: Vec<Block<B>>,
@@ -512,9 +514,15 @@ struct Level<const B: usize> {
 }
 
 impl<const B: usize> Level<B> {
-    /// Makes `a` this level's matrix (and its triangles); returns the previous one.
-    fn set_matrix(&mut self, a: Bsr<B>) -> Bsr<B> {
-        split_triangles(&a, &mut self.lower, &mut self.upper);
+    /// Makes `a` this level's matrix (and its lower triangle, and its upper one for `sweeps`
+    /// beyond two); returns the previous one.
+    fn set_matrix(&mut self, a: Bsr<B>, sweeps: usize) -> Bsr<B> {
+        if sweeps > 2 {
+            split_triangles(&a, &mut self.lower, Some(&mut self.upper));
+        } else {
+            split_triangles(&a, &mut self.lower, None);
+            self.upper = Bsr::default();
+        }
         std::mem::replace(&mut self.a, a)
     }
 
@@ -621,7 +629,7 @@ impl<const B: usize> Amg<B> {
                 coarse_mirror,
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
-            level.set_matrix(a);
+            level.set_matrix(a, settings.sweeps);
             levels.push(level);
             a = coarse;
         }
@@ -690,7 +698,7 @@ impl<const B: usize> Amg<B> {
             };
             let lev = &mut self.levels[l];
             null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut slot)?;
-            let previous = lev.set_matrix(a);
+            let previous = lev.set_matrix(a, self.settings.sweeps);
             if l == 0 {
                 given = Some(previous);
             }
@@ -955,10 +963,10 @@ fn gauss_seidel<const B: usize>(
     }
 }
 
-/// The strict lower and upper triangles of `a` (rows sorted by column) into `lower` and `upper`,
-/// reusing their allocations.
-fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, upper: &mut Bsr<B>) {
-    for t in [&mut *lower, &mut *upper] {
+/// The strict lower triangle of `a` (rows sorted by column) into `lower`, and the strict upper one
+/// into `upper` if given, reusing their allocations.
+fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, mut upper: Option<&mut Bsr<B>>) {
+    for t in std::iter::once(&mut *lower).chain(upper.as_deref_mut()) {
         t.rows = a.rows;
         t.cols = a.cols;
         t.ptr.clear();
@@ -971,13 +979,18 @@ fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, upper: &mut B
             let t = match j.cmp(&i) {
                 std::cmp::Ordering::Less => &mut *lower,
                 std::cmp::Ordering::Equal => continue,
-                std::cmp::Ordering::Greater => &mut *upper,
+                std::cmp::Ordering::Greater => match upper.as_deref_mut() {
+                    Some(u) => u,
+                    None => break,
+                },
             };
             t.col.push(j);
             t.val.push(*m);
         }
         lower.ptr.push(lower.col.len());
-        upper.ptr.push(upper.col.len());
+        if let Some(u) = upper.as_deref_mut() {
+            u.ptr.push(u.col.len());
+        }
     }
 }
 
@@ -1460,7 +1473,7 @@ mod tests {
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
         // The same from the strict lower triangle alone.
         let (mut l, mut u) = (Bsr::default(), Bsr::default());
-        split_triangles(&a, &mut l, &mut u);
+        split_triangles(&a, &mut l, Some(&mut u));
         let mut split = vec![7.0; b.len()];
         lower_sweep_from_zero(&l, &dinv, &b, &mut split);
         assert_eq!(full, split);
@@ -1489,7 +1502,7 @@ mod tests {
         let b: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).sin()).collect();
         let x0: Vec<f64> = (0..n).map(|k| (0.7 * k as f64).cos()).collect();
         let (mut l, mut u) = (Bsr::default(), Bsr::default());
-        split_triangles(&a, &mut l, &mut u);
+        split_triangles(&a, &mut l, Some(&mut u));
         assert_eq!(l.nnz_blocks() + u.nnz_blocks() + a.rows(), a.nnz_blocks());
         assert!(l.row(0).next().is_none() && u.row(a.rows() - 1).next().is_none());
         // A stale accumulator must not matter.
