@@ -51,8 +51,6 @@ pub struct BlockPattern<const B: usize> {
     nblocks: usize,
     /// Block pairs `(row_block, col_block)` with `row_block >= col_block`, in slot order.
     pairs: Vec<(usize, usize)>,
-    symbolic: SymbolicSparseColMat<usize>,
-    argsort: Argsort<usize>,
     llt: Arc<SymbolicCholesky<usize>>,
     assembly: Assembly,
 }
@@ -191,17 +189,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
     /// Builds the pattern and its symbolic Cholesky factorization.
     pub fn build(self) -> Result<BlockPattern<B>, String> {
         let n = self.nblocks * B;
-        let mut idx = Vec::new();
-        for &(rb, cb) in &self.pairs {
-            for c in 0..B {
-                let r0 = if rb == cb { c } else { 0 };
-                for r in r0..B {
-                    idx.push(Pair::new(rb * B + r, cb * B + c));
-                }
-            }
-        }
-        let (symbolic, argsort) =
-            SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))?;
+        let (symbolic, _) = unpermuted_pattern::<B>(self.nblocks, &self.pairs)?;
         let params = faer::sparse::linalg::cholesky::CholeskySymbolicParams {
             // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
             // (2x2 blocks) factors in 11 ms less; Grid1000 and M3500 stay simplicial, where
@@ -243,8 +231,6 @@ impl<const B: usize> BlockPatternBuilder<B> {
         Ok(BlockPattern {
             nblocks: self.nblocks,
             pairs: self.pairs,
-            symbolic,
-            argsort,
             llt: Arc::new(llt),
             assembly,
         })
@@ -383,6 +369,25 @@ impl Assembly {
     fn values(&self) -> usize {
         self.src.len() + self.repeated.len()
     }
+}
+
+/// The unpermuted pattern of the lower triangle of `B x B` blocks `pairs` (value `k` of the slots'
+/// layout at entry `k` of the argsort), as faer's symbolic analysis takes it.
+fn unpermuted_pattern<const B: usize>(
+    nblocks: usize,
+    pairs: &[(usize, usize)],
+) -> Result<(SymbolicSparseColMat<usize>, Argsort<usize>), String> {
+    let n = nblocks * B;
+    let mut idx = Vec::new();
+    for &(rb, cb) in pairs {
+        for c in 0..B {
+            let r0 = if rb == cb { c } else { 0 };
+            for r in r0..B {
+                idx.push(Pair::new(rb * B + r, cb * B + c));
+            }
+        }
+    }
+    SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))
 }
 
 /// `items` stably sorted by `key` (below `buckets`).
@@ -861,7 +866,15 @@ impl<const B: usize> BlockPattern<B> {
 
     /// The assembled (lower-triangular) sparse matrix.
     pub fn matrix(&self, values: &BlockValues<B>) -> SparseColMat<usize, f64> {
-        SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, &values.vals)
+        self.unpermuted(&values.vals)
+    }
+
+    /// The unpermuted lower triangle with the slots' values `vals` (its pattern made again: for
+    /// inspection and tests, not the factorizations).
+    fn unpermuted<T: ComplexField>(&self, vals: &[T]) -> SparseColMat<usize, T> {
+        let (symbolic, argsort) = unpermuted_pattern::<B>(self.nblocks, &self.pairs)
+            .expect("the pattern was built from these pairs");
+        SparseColMat::new_from_argsort(symbolic, &argsort, vals)
             .expect("values match the pattern by construction")
     }
 
@@ -1421,7 +1434,7 @@ mod tests {
         pat: &BlockPattern<B>,
         vals: &[T],
     ) -> Vec<T> {
-        let m = SparseColMat::new_from_argsort(pat.symbolic.clone(), &pat.argsort, vals).unwrap();
+        let m = pat.unpermuted(vals);
         let mut numeric = vec![T::default(); pat.llt.len_val()];
         let req = pat
             .llt
