@@ -966,13 +966,18 @@ fn gauss_seidel<const B: usize>(
 /// The strict lower triangle of `a` (rows sorted by column) into `lower`, and the strict upper one
 /// into `upper` if given, reusing their allocations.
 fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, mut upper: Option<&mut Bsr<B>>) {
+    // Each strict triangle of a symmetric pattern holds half the off-diagonal blocks.
+    let half = a.nnz_blocks().saturating_sub(a.rows) / 2;
     for t in std::iter::once(&mut *lower).chain(upper.as_deref_mut()) {
         t.rows = a.rows;
         t.cols = a.cols;
         t.ptr.clear();
+        t.ptr.reserve(a.rows + 1);
         t.ptr.push(0);
         t.col.clear();
+        t.col.reserve(half);
         t.val.clear();
+        t.val.reserve(half);
     }
     for i in 0..a.rows {
         for (j, m) in a.row(i) {
