@@ -44,8 +44,8 @@ fn parallelism() -> Par {
 /// Pattern of a symmetric matrix made of `B x B` blocks; only the lower triangle is stored.
 ///
 /// Blocks are addressed by the slot returned from [`BlockPattern::diagonal`] /
-/// [`BlockPatternBuilder::push_off_diagonal`]; values are accumulated in a [`BlockValues`] and summed by
-/// faer (duplicates, e.g. parallel edges, are allowed).
+/// [`BlockPatternBuilder::push_off_diagonal`]; values are accumulated in a [`BlockValues`], and a
+/// pair pushed more than once (e.g. parallel edges) has its slots summed at each factorization.
 #[derive(Clone)]
 pub struct BlockPattern<const B: usize> {
     nblocks: usize,
