@@ -1398,17 +1398,28 @@ mod tests {
     /// Pairs, their pattern, and each pair's slot.
     type GridPattern<const B: usize> = (Vec<(usize, usize)>, BlockPattern<B>, Vec<(usize, bool)>);
 
-    /// The AMD-ordered pattern of [`grid_pairs`] (diagonal links included) with `B x B` blocks.
-    fn grid_pattern<const B: usize>(side: usize, simplicial: bool) -> GridPattern<B> {
-        let pairs = grid_pairs(side, true);
-        let mut b = BlockPatternBuilder::<B>::new(side * side)
-            .ordering(Ordering::Amd)
+    /// The pattern of `pairs` over `n` blocks of `B x B` in `ordering`, and each pair's slot.
+    fn pattern_of<const B: usize>(
+        n: usize,
+        pairs: &[(usize, usize)],
+        ordering: Ordering,
+        simplicial: bool,
+    ) -> (BlockPattern<B>, Vec<(usize, bool)>) {
+        let mut b = BlockPatternBuilder::<B>::new(n)
+            .ordering(ordering)
             .simplicial(simplicial);
         let slots = pairs
             .iter()
             .map(|&(a, c)| b.push_off_diagonal(a, c))
             .collect();
-        (pairs, b.build().unwrap(), slots)
+        (b.build().unwrap(), slots)
+    }
+
+    /// The AMD-ordered pattern of [`grid_pairs`] (diagonal links included) with `B x B` blocks.
+    fn grid_pattern<const B: usize>(side: usize, simplicial: bool) -> GridPattern<B> {
+        let pairs = grid_pairs(side, true);
+        let (pat, slots) = pattern_of::<B>(side * side, &pairs, Ordering::Amd, simplicial);
+        (pairs, pat, slots)
     }
 
     /// The real form (2x2 blocks `[[a, -b], [b, a]]`) of the connection Laplacian of a
@@ -1468,14 +1479,7 @@ mod tests {
             let mut pairs = grid_pairs(side, true);
             let repeated: Vec<_> = pairs.iter().step_by(10).map(|&(a, c)| (c, a)).collect();
             pairs.extend(repeated);
-            let mut b = BlockPatternBuilder::<3>::new(side * side)
-                .ordering(ordering)
-                .simplicial(simplicial);
-            let slots: Vec<_> = pairs
-                .iter()
-                .map(|&(a, c)| b.push_off_diagonal(a, c))
-                .collect();
-            let pat = b.build().unwrap();
+            let (pat, slots) = pattern_of::<3>(side * side, &pairs, ordering, simplicial);
             assert_eq!(is_simplicial(&pat), simplicial);
             let mut v = pat.values();
             for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
@@ -1494,14 +1498,7 @@ mod tests {
                 "{simplicial} {ordering:?}"
             );
             // Complex Hermitian values on the scalar pattern: mirrored entries are conjugated.
-            let mut b = BlockPatternBuilder::<1>::new(side * side)
-                .ordering(ordering)
-                .simplicial(simplicial);
-            let slots: Vec<_> = pairs
-                .iter()
-                .map(|&(a, c)| b.push_off_diagonal(a, c))
-                .collect();
-            let pat = b.build().unwrap();
+            let (pat, slots) = pattern_of::<1>(side * side, &pairs, ordering, simplicial);
             let mut vals = vec![c64::new(0.0, 0.0); pat.num_slots()];
             for (k, (&(a, c), &(slot, t))) in pairs.iter().zip(&slots).enumerate() {
                 let z = grid_entry(k);
