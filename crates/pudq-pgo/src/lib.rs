@@ -179,10 +179,16 @@ pub struct PudqPgo {
     free: Vec<Option<usize>>,
     num_free: usize,
     preconditioner: Preconditioner,
-    /// The linearization at the current point.
+    /// The linearization at the current point, or at the last trial point while `displaced`.
     lin: Linearization,
-    /// The linearization at the last trial point ([`rtr::Problem::trial`]); empty until then.
-    trial: Linearization,
+    /// The current point (the one [`rtr::Problem::linearize`] or an accepted trial linearized).
+    point: Vec<Pudq>,
+    /// The last trial point ([`rtr::Problem::trial`]).
+    trial_point: Vec<Pudq>,
+    /// Whether `lin` holds the trial point's linearization, which replaced the current point's:
+    /// a rejected step linearizes the current point again (the same numbers), so one set of edge
+    /// Jacobians is kept instead of two (at 10^6 poses 290 MB).
+    displaced: bool,
     pattern: Option<BlockPattern<3>>,
     edge_slots: Vec<Option<(usize, bool)>>,
     values: Option<BlockValues<3>>,
@@ -298,7 +304,9 @@ impl PudqPgo {
             free,
             preconditioner,
             lin: Linearization::default(),
-            trial: Linearization::default(),
+            point: Vec::new(),
+            trial_point: Vec::new(),
+            displaced: false,
             pattern,
             edge_slots,
             values,
@@ -388,6 +396,14 @@ impl PudqPgo {
         self.free[v].map(|f| 3 * f)
     }
 
+    /// [`PudqPgo::linearize_into`] the problem's own linearization.
+    fn linearize_in_place(&mut self, x: &[Pudq], grad: &mut [f64]) -> f64 {
+        let mut lin = std::mem::take(&mut self.lin);
+        let f = self.linearize_into(x, grad, &mut lin);
+        self.lin = lin;
+        f
+    }
+
     /// The cost at `x` (the same sum as [`rtr::Problem::cost`], bit for bit), its gradient into
     /// `grad`, and the Jacobians (and rigid motions) into `lin`, reusing its allocations.
     fn linearize_into(&self, x: &[Pudq], grad: &mut [f64], lin: &mut Linearization) -> f64 {
@@ -457,22 +473,23 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn linearize(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> f64 {
-        let mut lin = std::mem::take(&mut self.lin);
-        let f = self.linearize_into(x, grad, &mut lin);
-        self.lin = lin;
+        let f = self.linearize_in_place(x, grad);
+        self.point.clone_from(x);
+        self.displaced = false;
         self.factor_current = false;
         f
     }
 
     fn trial(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> (f64, bool) {
-        let mut lin = std::mem::take(&mut self.trial);
-        let f = self.linearize_into(x, grad, &mut lin);
-        self.trial = lin;
+        let f = self.linearize_in_place(x, grad);
+        self.trial_point.clone_from(x);
+        self.displaced = true;
         (f, true)
     }
 
     fn accept_trial(&mut self) {
-        std::mem::swap(&mut self.lin, &mut self.trial);
+        std::mem::swap(&mut self.point, &mut self.trial_point);
+        self.displaced = false;
         self.factor_current = false;
     }
 
@@ -481,6 +498,13 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn step_rejected(&mut self) {
+        if self.displaced {
+            // The model at the current point again (its gradient is the solver's already).
+            let point = std::mem::take(&mut self.point);
+            self.linearize_in_place(&point, &mut vec![0.0; 3 * self.num_free]);
+            self.point = point;
+            self.displaced = false;
+        }
         // A lagged factor or kept hierarchy may be why the step failed (near the solution the model
         // decrease is close to the cost's rounding, and an inexact step does not resolve it): factor
         // this point, or compute its hierarchy.

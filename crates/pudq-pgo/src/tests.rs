@@ -387,11 +387,11 @@ fn the_bandwidth_order_is_the_same_problem_renumbered() {
 }
 
 #[test]
-fn a_trial_point_is_linearized_aside_and_made_current_on_acceptance() {
+fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
     // The solver takes the cost of a trial point from `trial` and, on acceptance, its model from
     // `accept_trial` instead of `linearize`: the cost must be `cost`'s bit for bit (rho and the
-    // iterates depend on it), the model at the current point must survive a trial, and an accepted
-    // trial must leave exactly the model `linearize` builds there.
+    // iterates depend on it), a rejected step (`step_rejected`) must leave exactly the model at
+    // the current point again, and an accepted trial exactly the model `linearize` builds there.
     let (g, init) = random_graph(40, 30, 11);
     let mut rng = StdRng::seed_from_u64(5);
     for pre in [Preconditioner::Amg, Preconditioner::Cholesky] {
@@ -409,17 +409,26 @@ fn a_trial_point_is_linearized_aside_and_made_current_on_acceptance() {
         p.hess_vec(&v, &mut hx);
         assert_eq!(fx.to_bits(), p.cost(&x).to_bits());
         assert_eq!(fy.to_bits(), p.cost(&y).to_bits());
-        let (ft, speculative) = p.trial(&y, &mut gt);
-        assert!(speculative);
-        assert_eq!(ft.to_bits(), fy.to_bits());
-        assert_eq!(gt, gy);
-        p.hess_vec(&v, &mut h);
-        assert_eq!(h, hx, "a trial changed the model at the current point");
-        p.accept_trial();
-        p.hess_vec(&v, &mut h);
-        assert_eq!(h, hy, "the accepted trial's model is not linearize's");
-        assert_eq!(p.lin.rigid, rigid_y);
-        assert!(!p.factor_current);
+        for accept in [false, true] {
+            let (ft, speculative) = p.trial(&y, &mut gt);
+            assert!(speculative);
+            assert_eq!(ft.to_bits(), fy.to_bits());
+            assert_eq!(gt, gy);
+            if accept {
+                p.accept_trial();
+                p.hess_vec(&v, &mut h);
+                assert_eq!(h, hy, "the accepted trial's model is not linearize's");
+                assert_eq!(p.lin.rigid, rigid_y);
+                assert!(!p.factor_current);
+            } else {
+                p.step_rejected();
+                p.hess_vec(&v, &mut h);
+                assert_eq!(
+                    h, hx,
+                    "a rejected trial left another model than the current point's"
+                );
+            }
+        }
     }
 }
 

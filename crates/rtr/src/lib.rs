@@ -38,10 +38,11 @@ pub trait Problem {
     fn linearize(&mut self, x: &Self::Point, grad: &mut [f64]) -> f64;
 
     /// Evaluates `f` at a trial point `x` (the retracted tCG step). A problem may linearize there as
-    /// well, writing the gradient into `grad` but keeping the model at the current point, and
-    /// return `true`: [`Problem::accept_trial`] then makes that linearization current, so an
-    /// accepted step costs one pass over the data instead of two. The cost must be what
-    /// [`Problem::cost`] returns, bit for bit. Default: [`Problem::cost`] alone (`false`).
+    /// well, writing the gradient into `grad`, and return `true`: [`Problem::accept_trial`] then
+    /// makes that linearization current, so an accepted step costs one pass over the data instead
+    /// of two. The model at the current point must be in place again for the next subproblem if
+    /// the step is rejected: kept aside, or rebuilt in [`Problem::step_rejected`]. The cost must be
+    /// what [`Problem::cost`] returns, bit for bit. Default: [`Problem::cost`] alone (`false`).
     fn trial(&mut self, x: &Self::Point, grad: &mut [f64]) -> (f64, bool) {
         let _ = grad;
         (self.cost(x), false)
