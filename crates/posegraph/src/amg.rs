@@ -18,15 +18,20 @@ type BlockVector<const B: usize> = SVector<f64, B>;
 /// Per edge of a pose graph, the slots of its `(i, j)` and `(j, i)` blocks ([`Bsr::edge_pattern`]).
 pub type EdgeSlots = Vec<Option<(usize, usize)>>;
 
+/// A block column index, stored in 32 bits: at 64 bits the indices are a tenth of the matrix
+/// traffic of a V-cycle and a Galerkin product (a 3x3 block is 72 bytes). Block rows stay far
+/// below 2^32 (a 10^6-pose map has 10^6; 2^32 would need terabytes), which [`col_index`] asserts.
+type Col = u32;
+
 /// The pattern of a block-sparse matrix without its values: row pointers and sorted columns.
 #[derive(Clone, Debug, Default)]
 struct Structure {
     ptr: Vec<usize>,
-    col: Vec<usize>,
+    col: Vec<Col>,
 }
 
 /// Row pointers and columns of a pattern, borrowed.
-type PatternRef<'a> = (&'a [usize], &'a [usize]);
+type PatternRef<'a> = (&'a [usize], &'a [Col]);
 
 impl Structure {
     fn as_ref(&self) -> PatternRef<'_> {
@@ -47,9 +52,10 @@ impl Structure {
         for i in 0..a_ptr.len() - 1 {
             touched.clear();
             for &k in &a_col[a_ptr[i]..a_ptr[i + 1]] {
+                let k = k as usize;
                 for &j in &b_col[b_ptr[k]..b_ptr[k + 1]] {
-                    if !seen[j] {
-                        seen[j] = true;
+                    if !seen[j as usize] {
+                        seen[j as usize] = true;
                         touched.push(j);
                     }
                 }
@@ -57,12 +63,18 @@ impl Structure {
             touched.sort_unstable();
             for &j in &touched {
                 col.push(j);
-                seen[j] = false;
+                seen[j as usize] = false;
             }
             ptr.push(col.len());
         }
         Structure { ptr, col }
     }
+}
+
+/// `j` as a stored column index.
+#[inline]
+fn col_index(j: usize) -> Col {
+    Col::try_from(j).expect("block indices below 2^32 (checked by the pattern's constructor)")
 }
 
 /// A block-sparse matrix (block CSR) of `B x B` blocks.
@@ -71,7 +83,7 @@ pub struct Bsr<const B: usize> {
     rows: usize,
     cols: usize,
     ptr: Vec<usize>,
-    col: Vec<usize>,
+    col: Vec<Col>,
     val: Vec<Block<B>>,
 }
 
@@ -116,11 +128,14 @@ impl<const B: usize> Bsr<B> {
             cols: n,
             ptr,
             val: vec![Block::<B>::zeros(); ij.len()],
-            col: ij.into_iter().map(|(_, j)| j).collect(),
+            col: ij.into_iter().map(|(_, j)| col_index(j)).collect(),
         };
         let find = |i: usize, j: usize| {
             let r = m.ptr[i]..m.ptr[i + 1];
-            m.ptr[i] + m.col[r].binary_search(&j).expect("in the pattern")
+            m.ptr[i]
+                + m.col[r]
+                    .binary_search(&col_index(j))
+                    .expect("in the pattern")
         };
         let dslots = (0..n).map(|i| find(i, i)).collect();
         let pslots = pairs
@@ -186,7 +201,7 @@ impl<const B: usize> Bsr<B> {
             if last == Some((i, j)) {
                 *val.last_mut().expect("a previous block") += m;
             } else {
-                col.push(j);
+                col.push(col_index(j));
                 val.push(m);
                 ptr[i + 1] += 1;
                 last = Some((i, j));
@@ -217,7 +232,10 @@ impl<const B: usize> Bsr<B> {
     #[inline(always)]
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, &Block<B>)> {
         let r = self.ptr[i]..self.ptr[i + 1];
-        self.col[r.clone()].iter().copied().zip(&self.val[r])
+        self.col[r.clone()]
+            .iter()
+            .map(|&j| j as usize)
+            .zip(&self.val[r])
     }
 
     /// `y = self x`.
@@ -252,10 +270,10 @@ impl<const B: usize> Bsr<B> {
 
     /// The pattern of the transpose (a counting sort by column keeps each row's columns sorted):
     /// its row pointers and columns, and the position in it of each stored block of `self`.
-    fn transpose_pattern(&self) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
+    fn transpose_pattern(&self) -> (Vec<usize>, Vec<Col>, Vec<usize>) {
         let mut ptr = vec![0; self.cols + 1];
         for &j in &self.col {
-            ptr[j + 1] += 1;
+            ptr[j as usize + 1] += 1;
         }
         for j in 0..self.cols {
             ptr[j + 1] += ptr[j];
@@ -265,7 +283,8 @@ impl<const B: usize> Bsr<B> {
         let mut map = Vec::with_capacity(self.col.len());
         for i in 0..self.rows {
             for &j in &self.col[self.ptr[i]..self.ptr[i + 1]] {
-                col[next[j]] = i;
+                let j = j as usize;
+                col[next[j]] = col_index(i);
                 map.push(next[j]);
                 next[j] += 1;
             }
@@ -299,13 +318,13 @@ impl<const B: usize> Bsr<B> {
         other: &Self,
         out: &mut Self,
         slot: &mut Vec<usize>,
-        mut finish: impl FnMut(usize, &[usize], &mut [Block<B>]),
+        mut finish: impl FnMut(usize, &[Col], &mut [Block<B>]),
     ) {
         slot.resize(other.cols.max(slot.len()), usize::MAX);
         for i in 0..self.rows {
             let r = out.ptr[i]..out.ptr[i + 1];
             for k in r.clone() {
-                slot[out.col[k]] = k;
+                slot[out.col[k] as usize] = k;
                 out.val[k] = Block::<B>::zeros();
             }
             for (k, a) in self.row(i) {
@@ -314,7 +333,7 @@ impl<const B: usize> Bsr<B> {
                 }
             }
             for k in r.clone() {
-                slot[out.col[k]] = usize::MAX;
+                slot[out.col[k] as usize] = usize::MAX;
             }
             finish(i, &out.col[r.clone()], &mut out.val[r]);
         }
@@ -343,7 +362,7 @@ impl<const B: usize> Bsr<B> {
         for i in 0..self.rows {
             let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
             for (t, &d) in cols.iter().enumerate() {
-                slot[d] = t;
+                slot[d as usize] = t;
             }
             row.clear();
             row.resize(cols.len(), Block::<B>::zeros());
@@ -357,7 +376,7 @@ impl<const B: usize> Bsr<B> {
                 // Both column lists are sorted: walk the coarse row alongside.
                 let mut q = out.ptr[c];
                 for (&d, m) in cols.iter().zip(row.iter()) {
-                    if d > c {
+                    if d as usize > c {
                         break;
                     }
                     while out.col[q] != d {
@@ -367,15 +386,16 @@ impl<const B: usize> Bsr<B> {
                 }
             }
             for &d in cols {
-                slot[d] = usize::MAX;
+                slot[d as usize] = usize::MAX;
             }
         }
         for i in 0..out.rows {
             let r = out.ptr[i]..out.ptr[i + 1];
             for (k, &m) in r.clone().zip(&mirror[r]) {
-                if out.col[k] > i {
+                let j = out.col[k] as usize;
+                if j > i {
                     out.val[k] = out.val[m].transpose();
-                } else if out.col[k] == i {
+                } else if j == i {
                     out.val[k] = 0.5 * (out.val[k] + out.val[k].transpose());
                 }
             }
@@ -989,7 +1009,7 @@ fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, mut upper: Op
                     None => break,
                 },
             };
-            t.col.push(j);
+            t.col.push(j as Col);
             t.val.push(*m);
         }
         lower.ptr.push(lower.col.len());
@@ -1242,7 +1262,7 @@ impl Aggregates {
             rows: self.agg.len(),
             cols: self.count(),
             ptr: (0..=self.agg.len()).collect(),
-            col: self.agg.clone(),
+            col: self.agg.iter().map(|&g| col_index(g)).collect(),
             val: vec![Block::<B>::zeros(); self.agg.len()],
         }
     }
@@ -1712,7 +1732,7 @@ mod tests {
         let mut a2 = a.clone();
         for i in 0..a2.rows {
             for k in a2.ptr[i]..a2.ptr[i + 1] {
-                let j = a2.col[k];
+                let j = a2.col[k] as usize;
                 a2.val[k] *= if i == j {
                     1.0 + 0.1 * (i % 7) as f64
                 } else {
