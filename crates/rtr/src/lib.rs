@@ -605,23 +605,42 @@ impl Tcg {
                 };
                 return (stop, j);
             }
-            self.eta_prev.copy_from_slice(&self.eta);
-            self.heta_prev.copy_from_slice(&self.heta);
-            axpy(alpha, &self.delta, &mut self.eta);
-            axpy(alpha, &self.hdelta, &mut self.heta);
+            // The new eta and H eta go into the spare buffers (the current ones are kept in case
+            // the model increases), with the model's two dot products in the same pass: one pass
+            // over the vectors where copies, updates and dots took five (at 10^6 poses each pass
+            // is 24 MB). Every term and sum is the separate loops' in their order.
+            let n = self.eta.len();
+            let (eta, delta, grad) = (&self.eta[..n], &self.delta[..n], &grad[..n]);
+            let (heta, hdelta) = (&self.heta[..n], &self.hdelta[..n]);
+            let (eta_new, heta_new) = (&mut self.eta_prev[..n], &mut self.heta_prev[..n]);
+            let (mut e_g, mut e_he) = (-0.0, -0.0);
+            for k in 0..n {
+                let e = eta[k] + alpha * delta[k];
+                let he = heta[k] + alpha * hdelta[k];
+                eta_new[k] = e;
+                heta_new[k] = he;
+                e_g += e * grad[k];
+                e_he += e * he;
+            }
+            std::mem::swap(&mut self.eta, &mut self.eta_prev);
+            std::mem::swap(&mut self.heta, &mut self.heta_prev);
             let e_pe_prev = std::mem::replace(&mut e_pe, e_pe_new);
             self.eta_norm = e_pe.max(0.0).sqrt();
             // Model value <eta, g> + 1/2 <eta, H eta> must decrease.
-            let new_model = dot(&self.eta, grad) + 0.5 * dot(&self.eta, &self.heta);
+            let new_model = e_g + 0.5 * e_he;
             if new_model >= model {
-                self.eta.copy_from_slice(&self.eta_prev);
-                self.heta.copy_from_slice(&self.heta_prev);
+                std::mem::swap(&mut self.eta, &mut self.eta_prev);
+                std::mem::swap(&mut self.heta, &mut self.heta_prev);
                 self.eta_norm = e_pe_prev.max(0.0).sqrt();
                 return (TcgStop::ModelIncreased, j);
             }
             model = new_model;
-            axpy(alpha, &self.hdelta, &mut self.r);
-            let r_norm = dot(&self.r, &self.r).sqrt();
+            let mut r_r = -0.0;
+            for (r, h) in self.r.iter_mut().zip(&self.hdelta) {
+                *r += alpha * h;
+                r_r += *r * *r;
+            }
+            let r_norm = f64::sqrt(r_r);
             if r_norm <= target {
                 let stop = if target < paper_target {
                     TcgStop::ReachedTolerance
