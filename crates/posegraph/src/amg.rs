@@ -249,6 +249,20 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
+    /// `y += self x`, each row's product summed first (as [`Bsr::mul_vec`] into a vector that is
+    /// then added).
+    pub fn mul_vec_add(&self, x: &[f64], y: &mut [f64]) {
+        for i in 0..self.rows {
+            let mut s = [0.0; B];
+            for (j, m) in self.row(i) {
+                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
+            }
+            for (yc, sc) in y[B * i..B * i + B].iter_mut().zip(s) {
+                *yc += sc;
+            }
+        }
+    }
+
     /// `y = self^T x` (a restriction by the prolongator: the scatter reads `x` in order and
     /// writes `y`, the smaller vector; the terms are summed in the order of the row-by-row
     /// product of the transpose, so the result is that product's bit for bit).
@@ -658,7 +672,8 @@ impl<const B: usize> Amg<B> {
             .iter()
             .map(|l| &l.a)
             .chain(std::iter::once(&a))
-            .map(|a| Work::new(B * a.rows()))
+            .enumerate()
+            .map(|(l, a)| Work::new(B * a.rows(), l == 0 && !levels.is_empty()))
             .collect();
         Ok(Amg {
             levels,
@@ -760,46 +775,59 @@ impl<const B: usize> Amg<B> {
         total as f64 / fine as f64
     }
 
-    /// `x = V(b)`: one symmetric V-cycle from a zero guess.
+    /// `x = V(b)`: one symmetric V-cycle from a zero guess. The finest level works in `b` and `x`
+    /// themselves (at 10^6 poses two 24 MB copies fewer per cycle).
     pub fn vcycle(&self, b: &[f64], x: &mut [f64]) {
+        let solve_coarsest = |x: &mut [f64]| {
+            let n = x.len();
+            self.coarse
+                .solve_mut(&mut nalgebra::DVectorViewMut::from_slice(x, n));
+        };
+        if self.levels.is_empty() {
+            x.copy_from_slice(b);
+            return solve_coarsest(x);
+        }
         let mut guard = self.work.lock().unwrap_or_else(|e| e.into_inner());
         let work = &mut *guard;
-        work[0].b.copy_from_slice(b);
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
-            let w = &mut here[l];
+            let Work { b: wb, x: wx, r } = &mut here[l];
+            let (b, x) = if l == 0 {
+                (b, &mut *x)
+            } else {
+                (&wb[..], &mut wx[..])
+            };
             // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
             // the next ones only the upper; the last also returns the residual.
             let mut sweep = Sweep::FromZero;
             for k in 1..self.settings.sweeps {
                 if k == 1 {
-                    lower_sweep_from_zero(&lev.lower, &lev.dinv, &w.b, &mut w.x);
+                    lower_sweep_from_zero(&lev.lower, &lev.dinv, b, x);
                 } else {
-                    triangle_sweep(&lev.upper, &lev.dinv, &w.b, &mut w.x, &mut w.r, false);
+                    triangle_sweep(&lev.upper, &lev.dinv, b, x, r, false);
                 }
                 sweep = Sweep::Forward;
             }
-            forward_sweep_with_residual(&lev.a, &lev.dinv, &w.b, &mut w.x, &mut w.r, sweep);
-            lev.p.mul_transpose_vec(&w.r, &mut below[0].b);
+            forward_sweep_with_residual(&lev.a, &lev.dinv, b, x, r, sweep);
+            lev.p.mul_transpose_vec(r, &mut below[0].b);
         }
         let last = work.last_mut().expect("one work set per level");
         last.x.copy_from_slice(&last.b);
-        let n = last.x.len();
-        self.coarse
-            .solve_mut(&mut nalgebra::DVectorViewMut::from_slice(&mut last.x, n));
+        solve_coarsest(&mut last.x);
         for (l, lev) in self.levels.iter().enumerate().rev() {
             let (here, below) = work.split_at_mut(l + 1);
-            let w = &mut here[l];
-            lev.p.mul_vec(&below[0].x, &mut w.r);
-            for (xi, ri) in w.x.iter_mut().zip(&w.r) {
-                *xi += ri;
-            }
-            // `w.r` is free again: the backward sweeps' accumulator.
+            let Work { b: wb, x: wx, r } = &mut here[l];
+            let (b, x) = if l == 0 {
+                (b, &mut *x)
+            } else {
+                (&wb[..], &mut wx[..])
+            };
+            lev.p.mul_vec_add(&below[0].x, x);
+            // `r` is free again: the backward sweeps' accumulator.
             for _ in 0..self.settings.sweeps {
-                triangle_sweep(&lev.lower, &lev.dinv, &w.b, &mut w.x, &mut w.r, true);
+                triangle_sweep(&lev.lower, &lev.dinv, b, x, r, true);
             }
         }
-        x.copy_from_slice(&work[0].x);
     }
 }
 
@@ -869,7 +897,8 @@ pub fn pcg<const B: usize>(
     Err(CgError::NotConverged(max_iter))
 }
 
-/// Vectors of one level of a V-cycle: right-hand side, iterate, residual.
+/// Vectors of one level of a V-cycle: right-hand side, iterate, residual (the finest level's
+/// right-hand side and iterate are the caller's, and left empty here).
 struct Work {
     b: Vec<f64>,
     x: Vec<f64>,
@@ -877,10 +906,11 @@ struct Work {
 }
 
 impl Work {
-    fn new(n: usize) -> Self {
+    fn new(n: usize, finest: bool) -> Self {
+        let own = if finest { 0 } else { n };
         Work {
-            b: vec![0.0; n],
-            x: vec![0.0; n],
+            b: vec![0.0; own],
+            x: vec![0.0; own],
             r: vec![0.0; n],
         }
     }
