@@ -249,6 +249,22 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
+    /// `y = self x`, returning `x . y` (summed in index order, as a separate dot product would).
+    pub fn mul_vec_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
+        let mut xy = -0.0;
+        for i in 0..self.rows {
+            let mut s = [0.0; B];
+            for (j, m) in self.row(i) {
+                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
+            }
+            y[B * i..B * i + B].copy_from_slice(&s);
+            for (xc, sc) in x[B * i..B * i + B].iter().zip(s) {
+                xy += xc * sc;
+            }
+        }
+        xy
+    }
+
     /// `y += self x`, each row's product summed first (as [`Bsr::mul_vec`] into a vector that is
     /// then added).
     pub fn mul_vec_add(&self, x: &[f64], y: &mut [f64]) {
@@ -877,15 +893,20 @@ pub fn pcg<const B: usize>(
     let mut p = z.clone();
     let mut rz = dot(&r, &z);
     for k in 1..=max_iter {
-        a.mul_vec(&p, &mut q);
-        let pq = dot(&p, &q);
+        // `q = A p` and `p . q` in one pass, then `x`, `r` and `r . r` in another (the sums in
+        // the order of separate loops).
+        let pq = a.mul_vec_dot(&p, &mut q);
         if !(pq > 0.0 && rz > 0.0 && pq.is_finite()) {
             return Err(CgError::Indefinite(k));
         }
         let alpha = rz / pq;
-        x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
-        r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
-        if dot(&r, &r).sqrt() <= target {
+        let mut rr = -0.0;
+        for ((x, r), (p, q)) in x.iter_mut().zip(r.iter_mut()).zip(p.iter().zip(&q)) {
+            *x += alpha * p;
+            *r -= alpha * q;
+            rr += *r * *r;
+        }
+        if f64::sqrt(rr) <= target {
             return Ok(k);
         }
         precondition(&r, &mut z);
