@@ -819,6 +819,7 @@ impl<const B: usize> Amg<B> {
             for k in 1..self.settings.sweeps {
                 if k == 1 {
                     lower_sweep_from_zero(&lev.lower, &lev.dinv, b, x);
+                    r.iter_mut().for_each(|v| *v = 0.0);
                 } else {
                     triangle_sweep(&lev.upper, &lev.dinv, b, x, r, false);
                 }
@@ -840,6 +841,7 @@ impl<const B: usize> Amg<B> {
             };
             lev.p.mul_vec_add(&below[0].x, x);
             // `r` is free again: the backward sweeps' accumulator.
+            r.iter_mut().for_each(|v| *v = 0.0);
             for _ in 0..self.settings.sweeps {
                 triangle_sweep(&lev.lower, &lev.dinv, b, x, r, true);
             }
@@ -1089,7 +1091,9 @@ fn lower_sweep_from_zero<const B: usize>(l: &Bsr<B>, dinv: &[Block<B>], b: &[f64
 /// upper one forward, the lower one backward (`backward`). Row `i` pulls the not yet relaxed `x_j`
 /// through its own blocks of `t`, and takes the relaxed ones from `acc`, into which every relaxed
 /// row pushes `t_ij^T x_i` (the mirror block `A_ji`): half the matrix traffic of a sweep over
-/// whole rows, the same iterate up to rounding. `acc` is workspace.
+/// whole rows, the same iterate up to rounding. `acc` is workspace, all zero on entry; each row
+/// clears its entries once it has read them (no row pushes to it after its visit), so `acc` is all
+/// zero again on return and the next sweep needs no pass to clear it.
 fn triangle_sweep<const B: usize>(
     t: &Bsr<B>,
     dinv: &[Block<B>],
@@ -1098,11 +1102,10 @@ fn triangle_sweep<const B: usize>(
     acc: &mut [f64],
     backward: bool,
 ) {
-    acc.iter_mut().for_each(|v| *v = 0.0);
     let mut visit = |i: usize| {
         let mut s = [0.0; B];
         for c in 0..B {
-            s[c] = b[B * i + c] - acc[B * i + c];
+            s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
         }
         for (j, m) in t.row(i) {
             mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
@@ -1581,12 +1584,16 @@ mod tests {
         split_triangles(&a, &mut l, Some(&mut u));
         assert_eq!(l.nnz_blocks() + u.nnz_blocks() + a.rows(), a.nnz_blocks());
         assert!(l.row(0).next().is_none() && u.row(a.rows() - 1).next().is_none());
-        // A stale accumulator must not matter.
-        let mut acc = vec![5.0; n];
+        // The accumulator starts zero and each sweep leaves it zero for the next.
+        let mut acc = vec![0.0; n];
         for (t, sweep, backward) in [(&u, Sweep::Forward, false), (&l, Sweep::Backward, true)] {
             let (mut full, mut one) = (x0.clone(), x0.clone());
             gauss_seidel(&a, &dinv, &b, &mut full, sweep);
             triangle_sweep(t, &dinv, &b, &mut one, &mut acc, backward);
+            assert!(
+                acc.iter().all(|&v| v == 0.0),
+                "the sweep left its accumulator dirty"
+            );
             let scale = full.iter().map(|v| v.abs()).fold(0.0, f64::max);
             let err = full
                 .iter()
