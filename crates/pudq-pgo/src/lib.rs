@@ -181,13 +181,9 @@ pub struct PudqPgo {
     preconditioner: Preconditioner,
     /// The linearization at the current point, or at the last trial point while `displaced`.
     lin: Linearization,
-    /// The current point (the one [`rtr::Problem::linearize`] or an accepted trial linearized).
-    point: Vec<Pudq>,
-    /// The last trial point ([`rtr::Problem::trial`]).
-    trial_point: Vec<Pudq>,
-    /// Whether `lin` holds the trial point's linearization, which replaced the current point's:
-    /// a rejected step linearizes the current point again (the same numbers), so one set of edge
-    /// Jacobians is kept instead of two (at 10^6 poses 290 MB).
+    /// Whether `lin` holds the trial point's linearization ([`rtr::Problem::trial`]), which
+    /// replaced the current point's: a rejected step linearizes the current point again (the same
+    /// numbers), so one set of edge Jacobians is kept instead of two (at 10^6 poses 290 MB).
     displaced: bool,
     pattern: Option<BlockPattern<3>>,
     edge_slots: Vec<Option<(usize, bool)>>,
@@ -304,8 +300,6 @@ impl PudqPgo {
             free,
             preconditioner,
             lin: Linearization::default(),
-            point: Vec::new(),
-            trial_point: Vec::new(),
             displaced: false,
             pattern,
             edge_slots,
@@ -474,7 +468,6 @@ impl rtr::Problem for PudqPgo {
 
     fn linearize(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> f64 {
         let f = self.linearize_in_place(x, grad);
-        self.point.clone_from(x);
         self.displaced = false;
         self.factor_current = false;
         f
@@ -482,13 +475,11 @@ impl rtr::Problem for PudqPgo {
 
     fn trial(&mut self, x: &Vec<Pudq>, grad: &mut [f64]) -> (f64, bool) {
         let f = self.linearize_in_place(x, grad);
-        self.trial_point.clone_from(x);
         self.displaced = true;
         (f, true)
     }
 
     fn accept_trial(&mut self) {
-        std::mem::swap(&mut self.point, &mut self.trial_point);
         self.displaced = false;
         self.factor_current = false;
     }
@@ -497,12 +488,10 @@ impl rtr::Problem for PudqPgo {
         self.settled = !stop.on_boundary() && inner <= LAG_MAX_INNER;
     }
 
-    fn step_rejected(&mut self) {
+    fn step_rejected(&mut self, x: &Vec<Pudq>) {
         if self.displaced {
             // The model at the current point again (its gradient is the solver's already).
-            let point = std::mem::take(&mut self.point);
-            self.linearize_in_place(&point, &mut vec![0.0; 3 * self.num_free]);
-            self.point = point;
+            self.linearize_in_place(x, &mut vec![0.0; 3 * self.num_free]);
             self.displaced = false;
         }
         // A lagged factor or kept hierarchy may be why the step failed (near the solution the model

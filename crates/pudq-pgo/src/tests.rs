@@ -421,7 +421,7 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
                 assert_eq!(p.lin.rigid, rigid_y);
                 assert!(!p.factor_current);
             } else {
-                p.step_rejected();
+                p.step_rejected(&x);
                 p.hess_vec(&v, &mut h);
                 assert_eq!(
                     h, hx,
@@ -469,8 +469,8 @@ fn the_multigrid_is_kept_only_while_no_pose_has_rotated() {
     p.linearize(&near, &mut grad);
     p.prepare_model();
     assert_eq!(p.factorizations, 2);
-    p.step_rejected();
+    p.step_rejected(&near);
     assert_eq!(p.factorizations, 3);
-    p.step_rejected();
+    p.step_rejected(&near);
     assert_eq!(p.factorizations, 3);
 }

@@ -61,9 +61,12 @@ pub trait Problem {
     /// decide whether a preconditioner from an earlier point is still good. Default: nothing.
     fn subproblem_solved(&mut self, _stop: TcgStop, _inner_iterations: usize) {}
 
-    /// Told that the last step was rejected; the next subproblem is at the same point (e.g. to
-    /// replace a preconditioner from an earlier point by this point's). Default: nothing.
-    fn step_rejected(&mut self) {}
+    /// Told that the last step was rejected; the next subproblem is at the same point `x` (e.g. to
+    /// replace a preconditioner from an earlier point by this point's, or to rebuild the model a
+    /// [`Problem::trial`] displaced). Default: nothing.
+    fn step_rejected(&mut self, x: &Self::Point) {
+        let _ = x;
+    }
 
     /// `out = H v`, the (approximate) Hessian at the last linearized point applied to `v`.
     fn hess_vec(&self, v: &[f64], out: &mut [f64]);
@@ -795,7 +798,7 @@ pub fn solve<P: Problem>(
             radius = (2.0 * radius).min(delta_max);
         }
         if !accepted {
-            problem.step_rejected();
+            problem.step_rejected(&x);
             if radius < 1e-12 * settings.delta0 * radius_factor {
                 stop = Some(StopReason::Stalled);
             }
