@@ -238,14 +238,20 @@ impl<const B: usize> Bsr<B> {
             .zip(&self.val[r])
     }
 
+    /// Block row `i` of `self x`.
+    #[inline(always)]
+    fn row_product(&self, i: usize, x: &[f64]) -> [f64; B] {
+        let mut s = [0.0; B];
+        for (j, m) in self.row(i) {
+            mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
+        }
+        s
+    }
+
     /// `y = self x`.
     pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
-            let mut s = [0.0; B];
-            for (j, m) in self.row(i) {
-                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
-            }
-            y[B * i..B * i + B].copy_from_slice(&s);
+            y[B * i..B * i + B].copy_from_slice(&self.row_product(i, x));
         }
     }
 
@@ -253,10 +259,7 @@ impl<const B: usize> Bsr<B> {
     pub fn mul_vec_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
         let mut xy = -0.0;
         for i in 0..self.rows {
-            let mut s = [0.0; B];
-            for (j, m) in self.row(i) {
-                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
-            }
+            let s = self.row_product(i, x);
             y[B * i..B * i + B].copy_from_slice(&s);
             for (xc, sc) in x[B * i..B * i + B].iter().zip(s) {
                 xy += xc * sc;
@@ -269,10 +272,7 @@ impl<const B: usize> Bsr<B> {
     /// then added).
     pub fn mul_vec_add(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
-            let mut s = [0.0; B];
-            for (j, m) in self.row(i) {
-                mul_add(&mut s, m, &x[B * j..B * j + B], 1.0);
-            }
+            let s = self.row_product(i, x);
             for (yc, sc) in y[B * i..B * i + B].iter_mut().zip(s) {
                 *yc += sc;
             }
@@ -807,12 +807,7 @@ impl<const B: usize> Amg<B> {
         let work = &mut *guard;
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
-            let Work { b: wb, x: wx, r } = &mut here[l];
-            let (b, x) = if l == 0 {
-                (b, &mut *x)
-            } else {
-                (&wb[..], &mut wx[..])
-            };
+            let (b, x, r) = here[l].vectors((l == 0).then_some((b, &mut *x)));
             // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
             // the next ones only the upper; the last also returns the residual.
             let mut sweep = Sweep::FromZero;
@@ -833,12 +828,7 @@ impl<const B: usize> Amg<B> {
         solve_coarsest(&mut last.x);
         for (l, lev) in self.levels.iter().enumerate().rev() {
             let (here, below) = work.split_at_mut(l + 1);
-            let Work { b: wb, x: wx, r } = &mut here[l];
-            let (b, x) = if l == 0 {
-                (b, &mut *x)
-            } else {
-                (&wb[..], &mut wx[..])
-            };
+            let (b, x, r) = here[l].vectors((l == 0).then_some((b, &mut *x)));
             lev.p.mul_vec_add(&below[0].x, x);
             // `r` is free again: the backward sweeps' accumulator.
             r.iter_mut().for_each(|v| *v = 0.0);
@@ -935,6 +925,18 @@ impl Work {
             b: vec![0.0; own],
             x: vec![0.0; own],
             r: vec![0.0; n],
+        }
+    }
+
+    /// This level's right-hand side, iterate and residual; at the finest level `caller`'s `b` and
+    /// `x`.
+    fn vectors<'a>(
+        &'a mut self,
+        caller: Option<(&'a [f64], &'a mut [f64])>,
+    ) -> (&'a [f64], &'a mut [f64], &'a mut [f64]) {
+        match caller {
+            Some((b, x)) => (b, x, &mut self.r),
+            None => (&self.b, &mut self.x, &mut self.r),
         }
     }
 }
