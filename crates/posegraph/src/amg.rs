@@ -108,27 +108,52 @@ impl<const B: usize> Bsr<B> {
         n: usize,
         pairs: &[(usize, usize)],
     ) -> (Self, Vec<usize>, Vec<(usize, usize)>) {
-        // The pattern from the index pairs alone (sorting 16-byte pairs, not blocks with them).
-        let mut ij: Vec<(usize, usize)> = Vec::with_capacity(n + 2 * pairs.len());
-        ij.extend((0..n).map(|i| (i, i)));
-        for &(i, j) in pairs {
-            ij.extend([(i, j), (j, i)]);
+        // The pattern from the index pairs alone: the columns bucketed by row (a counting sort;
+        // sorting all (i, j) pairs took 0.35 s at 10^6 poses), then each row's few sorted and
+        // deduplicated in place (a row's compacted start never passes its bucket's).
+        let mut start = vec![0; n + 1];
+        for i in 0..n {
+            start[i + 1] += 1;
         }
-        ij.sort_unstable();
-        ij.dedup();
-        let mut ptr = vec![0; n + 1];
-        for &(i, _) in &ij {
-            ptr[i + 1] += 1;
+        for &(i, j) in pairs {
+            start[i + 1] += 1;
+            start[j + 1] += 1;
         }
         for i in 0..n {
-            ptr[i + 1] += ptr[i];
+            start[i + 1] += start[i];
         }
+        let mut col = vec![0; start[n]];
+        let mut next = start.clone();
+        let mut put = |i: usize, j: usize| {
+            col[next[i]] = col_index(j);
+            next[i] += 1;
+        };
+        for i in 0..n {
+            put(i, i);
+        }
+        for &(i, j) in pairs {
+            put(i, j);
+            put(j, i);
+        }
+        let mut ptr = vec![0; n + 1];
+        let mut len = 0;
+        for i in 0..n {
+            col[start[i]..start[i + 1]].sort_unstable();
+            for k in start[i]..start[i + 1] {
+                if k == start[i] || col[k] != col[k - 1] {
+                    col[len] = col[k];
+                    len += 1;
+                }
+            }
+            ptr[i + 1] = len;
+        }
+        col.truncate(len);
         let m = Bsr {
             rows: n,
             cols: n,
             ptr,
-            val: vec![Block::<B>::zeros(); ij.len()],
-            col: ij.into_iter().map(|(_, j)| col_index(j)).collect(),
+            val: vec![Block::<B>::zeros(); len],
+            col,
         };
         let find = |i: usize, j: usize| {
             let r = m.ptr[i]..m.ptr[i + 1];
@@ -1689,6 +1714,24 @@ mod tests {
         assert_eq!(full.view((6, 3), (3, 3)), m);
         assert_eq!(full.view((3, 3), (3, 3)), Matrix3::identity());
         assert_eq!(a.nnz_blocks(), 3 + 4);
+    }
+
+    #[test]
+    fn symmetric_pattern_is_the_sorted_pattern_of_the_symmetric_matrix() {
+        let mut rng = StdRng::seed_from_u64(9);
+        let n = 50;
+        let mut pairs: Vec<(usize, usize)> = (0..200)
+            .map(|_| (rng.random_range(0..n), rng.random_range(0..n)))
+            .filter(|(i, j)| i != j)
+            .collect();
+        pairs.extend_from_slice(&pairs[..20].to_vec());
+        let (a, _, _) = Bsr::<3>::symmetric_pattern(n, &pairs);
+        let off: Vec<_> = pairs
+            .iter()
+            .map(|&(i, j)| (i, j, Matrix3::zeros()))
+            .collect();
+        let b = Bsr::<3>::symmetric(&vec![Matrix3::zeros(); n], &off);
+        assert_eq!((&a.ptr, &a.col), (&b.ptr, &b.col));
     }
 
     #[test]
