@@ -1724,7 +1724,7 @@ mod tests {
             .map(|_| (rng.random_range(0..n), rng.random_range(0..n)))
             .filter(|(i, j)| i != j)
             .collect();
-        pairs.extend_from_slice(&pairs[..20].to_vec());
+        pairs.extend_from_within(..20);
         let (a, _, _) = Bsr::<3>::symmetric_pattern(n, &pairs);
         let off: Vec<_> = pairs
             .iter()
