@@ -533,7 +533,7 @@ fn mul_add_block<const B: usize>(c: &mut Block<B>, a: &Block<B>, b: &Block<B>) {
     }
 }
 
-#[inline]
+#[cfg(test)]
 fn get<const B: usize>(x: &[f64], i: usize) -> BlockVector<B> {
     BlockVector::<B>::from_column_slice(&x[B * i..B * i + B])
 }
@@ -1357,18 +1357,22 @@ fn spectral_radius<const B: usize>(a: &Bsr<B>, dinv: &[Block<B>]) -> f64 {
         .collect();
     let mut w = vec![0.0; n];
     let mut lambda = 1.0;
+    // `||v||`; after the first step the norm of the last product, summed in its pass.
+    let mut norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
     for _ in 0..15 {
-        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
         if !(norm > 0.0 && norm.is_finite()) {
             break;
         }
         v.iter_mut().for_each(|x| *x /= norm);
-        a.mul_vec(&v, &mut w);
+        // w = D^-1 A v and ||w||^2 in one pass (the squares summed in index order).
+        let mut sq = -0.0;
         for (i, d) in dinv.iter().enumerate() {
-            let y = d * get::<B>(&w, i);
+            let y = d * BlockVector::<B>::from(a.row_product(i, &v));
             set::<B>(&mut w, i, &y);
+            sq = y.iter().fold(sq, |s, x| s + x * x);
         }
-        lambda = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        lambda = f64::sqrt(sq);
+        norm = lambda;
         std::mem::swap(&mut v, &mut w);
     }
     // Power iteration approaches rho from below; the margin keeps the smoother's damping safe.
