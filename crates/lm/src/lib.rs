@@ -611,11 +611,17 @@ fn normal_equations(
     // Vertices in reverse Cuthill-McKee order, edges sorted by endpoint.
     let pairs: Vec<(usize, usize)> = edges.iter().map(|e| (e.i, e.j)).collect();
     let order = posegraph::sparse::Renumbering::bandwidth(&free, &pairs);
-    let mut edges = edges;
-    for e in edges.iter_mut() {
-        (e.i, e.j) = (order.at[e.i], order.at[e.j]);
-    }
-    edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
+    let edges: Vec<LmEdge> = (order.edge_order(&pairs).into_iter())
+        .map(|k| {
+            let e = &edges[k];
+            LmEdge {
+                i: order.at[e.i],
+                j: order.at[e.j],
+                z: e.z,
+                omega: e.omega,
+            }
+        })
+        .collect();
     let row = order.free.clone();
     let (h, diag, edge) = Bsr::edge_pattern(nf, edges.iter().map(|e| Some((row[e.i]?, row[e.j]?))));
     let normal = Normal::Amg(AmgNormal {

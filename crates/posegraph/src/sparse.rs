@@ -524,6 +524,41 @@ impl Renumbering {
         }
     }
 
+    /// The order of the edges `pairs` (ends in the old numbering) by their new ends `(min, max)`,
+    /// edges with equal ends in their given order: the order a stable sort by that key gives, in
+    /// two counting passes over indices (sorting the edges themselves, 120 bytes each, took 0.4 s
+    /// for 2e6 edges at 10^6 poses).
+    pub fn edge_order(&self, pairs: &[(usize, usize)]) -> Vec<usize> {
+        let n = self.at.len();
+        let ends: Vec<(usize, usize)> = pairs
+            .iter()
+            .map(|&(i, j)| {
+                let (a, b) = (self.at[i], self.at[j]);
+                (a.min(b), a.max(b))
+            })
+            .collect();
+        // A stable counting sort of `order` by `key`.
+        let pass = |order: &[usize], key: &dyn Fn(usize) -> usize| {
+            let mut start = vec![0; n + 1];
+            for &k in order {
+                start[key(k) + 1] += 1;
+            }
+            for v in 0..n {
+                start[v + 1] += start[v];
+            }
+            let mut out = vec![0; order.len()];
+            for &k in order {
+                let s = &mut start[key(k)];
+                out[*s] = k;
+                *s += 1;
+            }
+            out
+        };
+        // Least significant key first: by the larger end, then stably by the smaller.
+        let by_max = pass(&(0..pairs.len()).collect::<Vec<_>>(), &|k| ends[k].1);
+        pass(&by_max, &|k| ends[k].0)
+    }
+
     /// Per-vertex values in the new order.
     pub fn to_new<T: Copy>(&self, x: &[T]) -> Vec<T> {
         let mut y = x.to_vec();
@@ -1513,6 +1548,29 @@ mod tests {
                 "{simplicial} {ordering:?}"
             );
         }
+    }
+
+    #[test]
+    fn edge_order_is_the_stable_sort_by_the_new_ends() {
+        // Parallel and reversed edges (equal keys) must keep their given order.
+        let side = 12;
+        let mut pairs = grid_pairs(side, false);
+        pairs.extend_from_within(..40);
+        pairs.extend(
+            pairs[40..80]
+                .iter()
+                .map(|&(a, b)| (b, a))
+                .collect::<Vec<_>>(),
+        );
+        let free: Vec<Option<usize>> = (0..side * side).map(Some).collect();
+        let order = Renumbering::bandwidth(&free, &pairs);
+        let key = |k: usize| {
+            let (a, b) = (order.at[pairs[k].0], order.at[pairs[k].1]);
+            (a.min(b), a.max(b))
+        };
+        let mut expected: Vec<usize> = (0..pairs.len()).collect();
+        expected.sort_by_key(|&k| key(k));
+        assert_eq!(order.edge_order(&pairs), expected);
     }
 
     #[test]

@@ -364,10 +364,16 @@ impl PudqPgo {
         let pairs: Vec<(usize, usize)> = self.edges.iter().map(|e| (e.i, e.j)).collect();
         let order = posegraph::sparse::Renumbering::bandwidth(&self.free, &pairs);
         self.free = order.free.clone();
-        for e in self.edges.iter_mut() {
-            (e.i, e.j) = (order.at[e.i], order.at[e.j]);
-        }
-        self.edges.sort_by_key(|e| (e.i.min(e.j), e.i.max(e.j)));
+        self.edges = (order.edge_order(&pairs).into_iter())
+            .map(|k| {
+                let e = &self.edges[k];
+                EdgeData {
+                    i: order.at[e.i],
+                    j: order.at[e.j],
+                    ..e.clone()
+                }
+            })
+            .collect();
         self.order = Some(order);
         self
     }
