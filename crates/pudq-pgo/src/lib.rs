@@ -233,6 +233,26 @@ enum GaussNewtonBlock {
 struct AmgSlots {
     diag: Vec<usize>,
     edge: Vec<Option<(usize, usize)>>,
+    /// Per edge, whether it is the first to write its slots (parallel edges share them), so that
+    /// the assembly sets them instead of clearing the whole matrix first.
+    first: Vec<bool>,
+}
+
+impl AmgSlots {
+    fn new(slots: usize, diag: Vec<usize>, edge: Vec<Option<(usize, usize)>>) -> Self {
+        let mut claimed = vec![false; slots];
+        diag.iter().for_each(|&d| claimed[d] = true);
+        let first = (edge.iter())
+            .map(|e| {
+                e.is_some_and(|(ij, ji)| {
+                    let first = !claimed[ij];
+                    (claimed[ij], claimed[ji]) = (true, true);
+                    first
+                })
+            })
+            .collect();
+        AmgSlots { diag, edge, first }
+    }
 }
 
 impl PudqPgo {
@@ -651,7 +671,7 @@ impl PudqPgo {
                         .iter()
                         .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
                 );
-                let slots = AmgSlots { diag, edge };
+                let slots = AmgSlots::new(a.nnz_blocks(), diag, edge);
                 self.fill_amg_matrix(&mut a, &slots);
                 Amg::new(a, rigid, self.amg_settings).map(|h| (h, slots))
             }
@@ -673,13 +693,22 @@ impl PudqPgo {
     /// The Gauss-Newton matrix at the current point into `a`, of the pattern whose slots are
     /// `slots`.
     fn fill_amg_matrix(&self, a: &mut Bsr<3>, slots: &AmgSlots) {
-        a.clear();
+        // Every slot is a diagonal one or some edge's: clearing the diagonal and setting each
+        // edge's slots at their first write (as `0 + block`, what clearing and adding gives) is a
+        // pass over the matrix fewer (at 10^6 poses 360 MB).
+        let zero = Matrix3::zeros();
+        slots.diag.iter().for_each(|&d| a.set(d, &zero));
         self.gauss_newton_blocks(|at, block| match at {
             GaussNewtonBlock::Diagonal(f) => a.add(slots.diag[f], block),
             GaussNewtonBlock::Edge(k) => {
                 let (ij, ji) = slots.edge[k].expect("an edge between free vertices");
-                a.add(ij, block);
-                a.add(ji, &block.transpose());
+                if slots.first[k] {
+                    a.set(ij, &(zero + block));
+                    a.set(ji, &(zero + block.transpose()));
+                } else {
+                    a.add(ij, block);
+                    a.add(ji, &block.transpose());
+                }
             }
         });
     }

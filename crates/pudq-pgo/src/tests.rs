@@ -474,3 +474,42 @@ fn the_multigrid_is_kept_only_while_no_pose_has_rotated() {
     p.step_rejected(&near);
     assert_eq!(p.factorizations, 3);
 }
+
+#[test]
+fn the_multigrid_matrix_is_the_gauss_newton_operator_with_parallel_edges() {
+    // The assembly sets each off-diagonal slot at its first edge and adds the rest: with parallel
+    // and reversed edges, at the first point and again (over the previous values) at a second.
+    let (mut g, init) = random_graph(30, 25, 21);
+    let copies: Vec<_> = g.edges[..8].to_vec();
+    g.edges.extend(copies.iter().cloned());
+    g.edges.extend(copies.into_iter().map(|mut e| {
+        (e.i, e.j) = (e.j, e.i);
+        e
+    }));
+    let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg).unwrap();
+    p.amg_settings.coarse_blocks = 4;
+    let mut rng = StdRng::seed_from_u64(8);
+    let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
+    let y = p.retract(&x, &random_tangent(p.tangent_len(), &mut rng));
+    let mut grad = vec![0.0; p.tangent_len()];
+    for point in [&x, &y] {
+        p.linearize(point, &mut grad);
+        p.prepare_model();
+        let a = p.amg.as_ref().expect("a hierarchy").matrix();
+        let v = random_tangent(p.tangent_len(), &mut rng);
+        let (mut hv, mut av) = (vec![0.0; v.len()], vec![0.0; v.len()]);
+        p.hess_vec(&v, &mut hv);
+        a.mul_vec(&v, &mut av);
+        let scale = hv.iter().map(|h| h.abs()).fold(0.0, f64::max);
+        let err = hv
+            .iter()
+            .zip(&av)
+            .map(|(h, q)| (h - q).abs())
+            .fold(0.0, f64::max);
+        assert!(err <= 1e-12 * scale, "{err:e} of {scale:e}");
+    }
+    assert_eq!(
+        p.factorizations, 2,
+        "the second point recomputes the hierarchy"
+    );
+}
