@@ -27,7 +27,7 @@
 #![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Vector3};
-use posegraph::amg::{Amg, AmgSettings, Bsr, CgError, pcg};
+use posegraph::amg::{Amg, AmgSettings, CgError, EdgeSlots, SymBsr, pcg};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use pudq::{Pose2, euclidean_to_pudq_info, pudq_to_se2_info};
@@ -385,10 +385,9 @@ enum Normal {
 
 struct AmgNormal {
     /// `H` without its diagonal blocks, at the current linearization point.
-    h: Bsr<3>,
-    diag: Vec<usize>,
-    /// Per edge between free poses: the slots of its `(i, j)` and `(j, i)` blocks.
-    edge: Vec<Option<(usize, usize)>>,
+    h: SymBsr<3>,
+    /// Per edge between free poses: the slot of its `(i, j)` block.
+    edge: EdgeSlots,
     hierarchy: Option<Amg<3>>,
     cg_iterations: usize,
 }
@@ -423,9 +422,8 @@ impl Normal {
                 }
             }
             Normal::Amg(m) => {
-                if let Some((ij, ji)) = m.edge[k] {
-                    m.h.add(ij, hij);
-                    m.h.add(ji, &hij.transpose());
+                if let Some(slot) = m.edge[k] {
+                    m.h.add_pair(slot, hij);
                 }
             }
         }
@@ -499,9 +497,9 @@ impl Normal {
                 }
             }
             Normal::Amg(m) => {
-                let set_damped_diagonal = |a: &mut Bsr<3>| {
+                let set_damped_diagonal = |a: &mut SymBsr<3>| {
                     for (i, d) in diag.iter().enumerate() {
-                        a.set(m.diag[i], &damped(d));
+                        a.set_diagonal(i, &damped(d));
                     }
                 };
                 let built = match m.hierarchy.take() {
@@ -623,10 +621,9 @@ fn normal_equations(
         })
         .collect();
     let row = order.free.clone();
-    let (h, diag, edge) = Bsr::edge_pattern(nf, edges.iter().map(|e| Some((row[e.i]?, row[e.j]?))));
+    let (h, edge) = SymBsr::edge_pattern(nf, edges.iter().map(|e| Some((row[e.i]?, row[e.j]?))));
     let normal = Normal::Amg(AmgNormal {
         h,
-        diag,
         edge,
         hierarchy: None,
         cg_iterations: 0,

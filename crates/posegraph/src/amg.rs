@@ -12,11 +12,11 @@
 
 use nalgebra::{DMatrix, SMatrix, SVector};
 
+mod symmetric;
+pub use symmetric::{EdgeSlots, Slot, SymBsr};
+
 type Block<const B: usize> = SMatrix<f64, B, B>;
 type BlockVector<const B: usize> = SVector<f64, B>;
-
-/// Per edge of a pose graph, the slots of its `(i, j)` and `(j, i)` blocks ([`Bsr::edge_pattern`]).
-pub type EdgeSlots = Vec<Option<(usize, usize)>>;
 
 /// A block column index, stored in 32 bits: at 64 bits the indices are a tenth of the matrix
 /// traffic of a V-cycle and a Galerkin product (a 3x3 block is 72 bytes). Block rows stay far
@@ -69,45 +69,10 @@ impl Structure {
         }
         Structure { ptr, col }
     }
-}
 
-/// `j` as a stored column index.
-#[inline]
-fn col_index(j: usize) -> Col {
-    Col::try_from(j).expect("block indices below 2^32 (checked by the pattern's constructor)")
-}
-
-/// A block-sparse matrix (block CSR) of `B x B` blocks.
-#[derive(Clone, Debug, Default)]
-pub struct Bsr<const B: usize> {
-    rows: usize,
-    cols: usize,
-    ptr: Vec<usize>,
-    col: Vec<Col>,
-    val: Vec<Block<B>>,
-}
-
-impl<const B: usize> Bsr<B> {
-    /// The symmetric matrix with diagonal blocks `diag` and off-diagonal blocks `(i, j, M)`, each
-    /// meaning block `(i, j) = M` and block `(j, i) = M^T`; repeated pairs are summed.
-    pub fn symmetric(diag: &[Block<B>], off: &[(usize, usize, Block<B>)]) -> Self {
-        let n = diag.len();
-        let mut triplets: Vec<(usize, usize, Block<B>)> = Vec::with_capacity(n + 2 * off.len());
-        triplets.extend(diag.iter().enumerate().map(|(i, d)| (i, i, *d)));
-        for &(i, j, m) in off {
-            triplets.push((i, j, m));
-            triplets.push((j, i, m.transpose()));
-        }
-        Self::from_triplets(n, n, triplets)
-    }
-
-    /// The pattern (zero values) of the symmetric matrix with every diagonal block and the blocks
-    /// `(i, j)`, `(j, i)` of each pair, with the value slots: per diagonal block, and per pair those
-    /// of `(i, j)` and `(j, i)` (repeated pairs share slots).
-    pub fn symmetric_pattern(
-        n: usize,
-        pairs: &[(usize, usize)],
-    ) -> (Self, Vec<usize>, Vec<(usize, usize)>) {
+    /// The pattern of the symmetric matrix with every diagonal block and the blocks `(i, j)`,
+    /// `(j, i)` of each pair, rows sorted (repeated pairs counted once).
+    fn symmetric(n: usize, pairs: &[(usize, usize)]) -> Self {
         // The pattern from the index pairs alone: the columns bucketed by row (a counting sort;
         // sorting all (i, j) pairs took 0.35 s at 10^6 poses), then each row's few sorted and
         // deduplicated in place (a row's compacted start never passes its bucket's).
@@ -148,72 +113,38 @@ impl<const B: usize> Bsr<B> {
             ptr[i + 1] = len;
         }
         col.truncate(len);
-        let m = Bsr {
-            rows: n,
-            cols: n,
-            ptr,
-            val: vec![Block::<B>::zeros(); len],
-            col,
-        };
-        let find = |i: usize, j: usize| {
-            let r = m.ptr[i]..m.ptr[i + 1];
-            m.ptr[i]
-                + m.col[r]
-                    .binary_search(&col_index(j))
-                    .expect("in the pattern")
-        };
-        let dslots = (0..n).map(|i| find(i, i)).collect();
-        let pslots = pairs
-            .iter()
-            .map(|&(i, j)| (find(i, j), find(j, i)))
-            .collect();
-        (m, dslots, pslots)
+        Structure { ptr, col }
     }
+}
 
-    /// [`Bsr::symmetric_pattern`] for a pose graph's edges: `ends[k]` holds edge `k`'s two block
-    /// rows, or `None` for an edge without a block (one end is the anchor). Returns the pattern, the
-    /// diagonal slots, and per edge the slots of its `(i, j)` and `(j, i)` blocks.
-    pub fn edge_pattern(
-        n: usize,
-        ends: impl IntoIterator<Item = Option<(usize, usize)>>,
-    ) -> (Self, Vec<usize>, EdgeSlots) {
-        let mut pairs = Vec::new();
-        let edge: Vec<Option<usize>> = ends
-            .into_iter()
-            .map(|e| {
-                pairs.push(e?);
-                Some(pairs.len() - 1)
-            })
-            .collect();
-        let (a, diag, slots) = Self::symmetric_pattern(n, &pairs);
-        let edge = edge.into_iter().map(|k| k.map(|k| slots[k])).collect();
-        (a, diag, edge)
-    }
+/// `j` as a stored column index.
+#[inline]
+fn col_index(j: usize) -> Col {
+    Col::try_from(j).expect("block indices below 2^32 (checked by the pattern's constructor)")
+}
 
-    /// Sets every stored block to zero.
-    pub fn clear(&mut self) {
-        self.val.iter_mut().for_each(|v| *v = Block::<B>::zeros());
-    }
+/// A block-sparse matrix (block CSR) of `B x B` blocks.
+#[derive(Clone, Debug, Default)]
+pub struct Bsr<const B: usize> {
+    rows: usize,
+    cols: usize,
+    ptr: Vec<usize>,
+    col: Vec<Col>,
+    val: Vec<Block<B>>,
+}
 
-    /// Adds `m` to the block in `slot` (see [`Bsr::symmetric_pattern`]).
-    #[inline]
-    pub fn add(&mut self, slot: usize, m: &Block<B>) {
-        self.val[slot] += m;
-    }
-
-    /// Sets the block in `slot` to `m`.
-    #[inline]
-    pub fn set(&mut self, slot: usize, m: &Block<B>) {
-        self.val[slot] = *m;
-    }
-
-    /// Copies the values of `other`, a matrix of the same pattern.
-    pub fn copy_values_from(&mut self, other: &Bsr<B>) {
-        assert!(
-            self.ptr == other.ptr && self.col == other.col,
-            "copy_values_from: the patterns differ"
-        );
-        self.val.copy_from_slice(&other.val);
+impl<const B: usize> Bsr<B> {
+    /// The symmetric matrix with diagonal blocks `diag` and off-diagonal blocks `(i, j, M)`, each
+    /// meaning block `(i, j) = M` and block `(j, i) = M^T`; repeated pairs are summed.
+    pub fn symmetric(diag: &[Block<B>], off: &[(usize, usize, Block<B>)]) -> Self {
+        let n = diag.len();
+        let mut triplets: Vec<(usize, usize, Block<B>)> = Vec::with_capacity(n + 2 * off.len());
+        triplets.extend(diag.iter().enumerate().map(|(i, d)| (i, i, *d)));
+        for &(i, j, m) in off {
+            triplets.push((i, j, m));
+            triplets.push((j, i, m.transpose()));
+        }
+        Self::from_triplets(n, n, triplets)
     }
 
     fn from_triplets(rows: usize, cols: usize, mut t: Vec<(usize, usize, Block<B>)>) -> Self {
@@ -274,26 +205,14 @@ impl<const B: usize> Bsr<B> {
     }
 
     /// `y = self x`.
-    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+    #[cfg(test)]
+    fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
             y[B * i..B * i + B].copy_from_slice(&self.row_product(i, x));
         }
     }
 
-    /// `y = self x`, returning `x . y` (summed in index order, as a separate dot product would).
-    pub fn mul_vec_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
-        let mut xy = -0.0;
-        for i in 0..self.rows {
-            let s = self.row_product(i, x);
-            y[B * i..B * i + B].copy_from_slice(&s);
-            for (xc, sc) in x[B * i..B * i + B].iter().zip(s) {
-                xy += xc * sc;
-            }
-        }
-        xy
-    }
-
-    /// `y += self x`, each row's product summed first (as [`Bsr::mul_vec`] into a vector that is
+    /// `y += self x`, each row's product summed first (as a product into a vector that is
     /// then added).
     pub fn mul_vec_add(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
@@ -365,116 +284,15 @@ impl<const B: usize> Bsr<B> {
         (t, map)
     }
 
-    /// The values of `self * other` into `out`, which holds the pattern of that product (from
-    /// [`Bsr::product_pattern`]); `slot` is scratch, all `usize::MAX` between calls. `finish(i,
-    /// cols, vals)` is called on each row of the product once it is summed, while it is in cache.
-    fn matmul_values(
-        &self,
-        other: &Self,
-        out: &mut Self,
-        slot: &mut Vec<usize>,
-        mut finish: impl FnMut(usize, &[Col], &mut [Block<B>]),
-    ) {
-        slot.resize(other.cols.max(slot.len()), usize::MAX);
-        for i in 0..self.rows {
-            let r = out.ptr[i]..out.ptr[i + 1];
-            for k in r.clone() {
-                slot[out.col[k] as usize] = k;
-                out.val[k] = Block::<B>::zeros();
-            }
-            for (k, a) in self.row(i) {
-                for (j, b) in other.row(k) {
-                    mul_add_block(&mut out.val[slot[j]], a, b);
-                }
-            }
-            for k in r.clone() {
-                slot[out.col[k] as usize] = usize::MAX;
-            }
-            finish(i, &out.col[r.clone()], &mut out.val[r]);
-        }
-    }
-
-    /// The Galerkin product `P^T A P` (`self` is `A`, symmetric) into `out`, which holds its
-    /// (symmetric) pattern, without storing `A P`: for each fine row `i`, row `i` of `A P` (pattern
-    /// `ap`, from [`Bsr::product_structure`]) is summed into `row` (`slot` is scratch, all
-    /// `usize::MAX` between calls), and each block `P_ic^T (A P)_id`
-    /// with `d <= c` is added to the coarse block `(c, d)`. The upper blocks are then the transposes
-    /// of their mirrors (`mirror`, from [`Bsr::transpose_pattern`]) and the diagonal blocks are
-    /// symmetrized, so the result is exactly symmetric, as the symmetric V-cycle assumes. The sums
-    /// run in the order of the row-by-row product `P^T (A P)`. At 10^6 poses the finest level's
-    /// product takes 0.53-0.57 s, as with `A P` stored (0.55 s), in 507 MB less memory.
-    fn galerkin_values(
-        &self,
-        p: &Self,
-        ap: &Structure,
-        out: &mut Self,
-        mirror: &[usize],
-        slot: &mut Vec<usize>,
-        row: &mut Vec<Block<B>>,
-    ) {
-        slot.resize(p.cols.max(slot.len()), usize::MAX);
-        out.val.iter_mut().for_each(|v| *v = Block::<B>::zeros());
-        for i in 0..self.rows {
-            let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
-            for (t, &d) in cols.iter().enumerate() {
-                slot[d as usize] = t;
-            }
-            row.clear();
-            row.resize(cols.len(), Block::<B>::zeros());
-            for (j, a) in self.row(i) {
-                for (d, b) in p.row(j) {
-                    mul_add_block(&mut row[slot[d]], a, b);
-                }
-            }
-            for (c, pic) in p.row(i) {
-                let pt = pic.transpose();
-                // Both column lists are sorted: walk the coarse row alongside.
-                let mut q = out.ptr[c];
-                for (&d, m) in cols.iter().zip(row.iter()) {
-                    if d as usize > c {
-                        break;
-                    }
-                    while out.col[q] != d {
-                        q += 1;
-                    }
-                    mul_add_block(&mut out.val[q], &pt, m);
-                }
-            }
-            for &d in cols {
-                slot[d as usize] = usize::MAX;
-            }
-        }
-        for i in 0..out.rows {
-            let r = out.ptr[i]..out.ptr[i + 1];
-            for (k, &m) in r.clone().zip(&mirror[r]) {
-                let j = out.col[k] as usize;
-                if j > i {
-                    out.val[k] = out.val[m].transpose();
-                } else if j == i {
-                    out.val[k] = 0.5 * (out.val[k] + out.val[k].transpose());
-                }
-            }
-        }
-    }
-
-    /// The pattern of `self * other` (sorted rows keep the later products' accesses in memory
-    /// order), with zero values.
-    fn product_pattern(&self, other: &Self) -> Self {
-        let Structure { ptr, col } = self.product_structure(other);
-        let val = vec![Block::<B>::zeros(); col.len()];
+    /// The zero matrix on `pattern` (`cols` block columns).
+    fn with_pattern(Structure { ptr, col }: Structure, cols: usize) -> Self {
         Bsr {
-            rows: self.rows,
-            cols: other.cols,
+            rows: ptr.len() - 1,
+            cols,
+            val: vec![Block::<B>::zeros(); col.len()],
             ptr,
             col,
-            val,
         }
-    }
-
-    /// The row pointers and sorted columns of `self * other`.
-    fn product_structure(&self, other: &Self) -> Structure {
-        assert_eq!(self.cols, other.rows);
-        Structure::product(self.pattern(), other.pattern(), other.cols)
     }
 
     fn pattern(&self) -> PatternRef<'_> {
@@ -484,16 +302,127 @@ impl<const B: usize> Bsr<B> {
     /// `self * other` (Gustavson's row-by-row product).
     #[cfg(test)]
     fn matmul(&self, other: &Self) -> Self {
-        let mut out = self.product_pattern(other);
-        self.matmul_values(other, &mut out, &mut Vec::new(), |_, _, _| {});
+        let pattern = Structure::product(self.pattern(), other.pattern(), other.cols);
+        let mut out = Bsr::with_pattern(pattern, other.cols);
+        matmul_values(self, other, &mut out, &mut Vec::new(), |_, _, _| {});
         out
     }
+}
 
-    /// Diagonal block `i` (zero when not stored).
-    fn diagonal_block(&self, i: usize) -> Block<B> {
-        self.row(i)
-            .find(|&(j, _)| j == i)
-            .map_or(Block::<B>::zeros(), |(_, m)| *m)
+/// A matrix whose block rows can be visited in column order.
+trait BlockRows<const B: usize> {
+    fn num_rows(&self) -> usize;
+    fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>));
+}
+
+impl<const B: usize> BlockRows<B> for Bsr<B> {
+    fn num_rows(&self) -> usize {
+        self.rows
+    }
+
+    #[inline(always)]
+    fn visit_row(&self, i: usize, mut f: impl FnMut(usize, &Block<B>)) {
+        for (j, m) in self.row(i) {
+            f(j, m);
+        }
+    }
+}
+
+impl<const B: usize> BlockRows<B> for SymBsr<B> {
+    fn num_rows(&self) -> usize {
+        self.rows()
+    }
+
+    #[inline(always)]
+    fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>)) {
+        self.for_each_in_row(i, f);
+    }
+}
+
+/// The values of `a * other` into `out`, which holds the pattern of that product (from
+/// [`Structure::product`]); `slot` is scratch, all `usize::MAX` between calls. `finish(i, cols,
+/// vals)` is called on each row of the product once it is summed, while it is in cache.
+fn matmul_values<const B: usize>(
+    a: &impl BlockRows<B>,
+    other: &Bsr<B>,
+    out: &mut Bsr<B>,
+    slot: &mut Vec<usize>,
+    mut finish: impl FnMut(usize, &[Col], &mut [Block<B>]),
+) {
+    slot.resize(other.cols.max(slot.len()), usize::MAX);
+    for i in 0..a.num_rows() {
+        let r = out.ptr[i]..out.ptr[i + 1];
+        for k in r.clone() {
+            slot[out.col[k] as usize] = k;
+            out.val[k] = Block::<B>::zeros();
+        }
+        let val = &mut out.val;
+        a.visit_row(i, |k, m| {
+            for (j, b) in other.row(k) {
+                mul_add_block(&mut val[slot[j]], m, b);
+            }
+        });
+        for k in r.clone() {
+            slot[out.col[k] as usize] = usize::MAX;
+        }
+        finish(i, &out.col[r.clone()], &mut out.val[r]);
+    }
+}
+
+/// The Galerkin product `P^T A P` into `out`, which holds its pattern, without storing `A P`: for
+/// each fine row `i`, row `i` of `A P` (pattern `ap`, from [`Structure::product`]) is summed into
+/// `row` (`slot` is scratch, all `usize::MAX` between calls), and each block `P_ic^T (A P)_id` with
+/// `d <= c` is added to the coarse block `(c, d)`, which is all `out` stores. The diagonal blocks
+/// are then symmetrized, so the result is exactly symmetric, as the symmetric V-cycle assumes. The
+/// sums run in the order of the row-by-row product `P^T (A P)`. At 10^6 poses the finest level's
+/// product takes 0.53-0.57 s, as with `A P` stored (0.55 s), in 507 MB less memory.
+fn galerkin_values<const B: usize>(
+    a: &SymBsr<B>,
+    p: &Bsr<B>,
+    ap: &Structure,
+    out: &mut SymBsr<B>,
+    slot: &mut Vec<usize>,
+    row: &mut Vec<Block<B>>,
+) {
+    slot.resize(p.cols.max(slot.len()), usize::MAX);
+    out.clear();
+    for i in 0..a.rows() {
+        let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
+        for (t, &d) in cols.iter().enumerate() {
+            slot[d as usize] = t;
+        }
+        row.clear();
+        row.resize(cols.len(), Block::<B>::zeros());
+        a.for_each_in_row(i, |j, m| {
+            for (d, b) in p.row(j) {
+                mul_add_block(&mut row[slot[d]], m, b);
+            }
+        });
+        for (c, pic) in p.row(i) {
+            let pt = pic.transpose();
+            // Both column lists are sorted: walk the coarse row's lower triangle alongside.
+            let lower = &mut out.lower;
+            let mut q = lower.ptr[c];
+            for (&d, m) in cols.iter().zip(row.iter()) {
+                let d = d as usize;
+                if d >= c {
+                    if d == c {
+                        mul_add_block(&mut out.diag[c], &pt, m);
+                    }
+                    break;
+                }
+                while lower.col[q] as usize != d {
+                    q += 1;
+                }
+                mul_add_block(&mut lower.val[q], &pt, m);
+            }
+        }
+        for &d in cols {
+            slot[d as usize] = usize::MAX;
+        }
+    }
+    for d in out.diag.iter_mut() {
+        *d = 0.5 * (*d + d.transpose());
     }
 }
 
@@ -567,12 +496,7 @@ impl Default for AmgSettings {
 }
 
 struct Level<const B: usize> {
-    a: Bsr<B>,
-    /// The strict triangles of `a`, which the forward and backward sweeps read alone (the upper
-    /// one only from a third sweep per side on, so with the default two it is not kept: at 10^6
-    /// poses 160 MB at the finest level and 116 MB at level 1).
-    lower: Bsr<B>,
-    upper: Bsr<B>,
+    a: SymBsr<B>,
     dinv: Vec<Block<B>>,
     /// The prolongator; the restriction is its transpose, applied without being stored
     /// ([`Bsr::mul_transpose_vec`]).
@@ -583,34 +507,19 @@ struct Level<const B: usize> {
     pt: Bsr<B>,
     rho: f64,
     ap: Structure,
-    /// Per block of the coarse matrix, the position of its mirror `(j, i)` (the pattern is
-    /// symmetric).
-    coarse_mirror: Vec<usize>,
 }
 
 impl<const B: usize> Level<B> {
-    /// Makes `a` this level's matrix (and its lower triangle, and its upper one for `sweeps`
-    /// beyond two); returns the previous one.
-    fn set_matrix(&mut self, a: Bsr<B>, sweeps: usize) -> Bsr<B> {
-        if sweeps > 2 {
-            split_triangles(&a, &mut self.lower, Some(&mut self.upper));
-        } else {
-            split_triangles(&a, &mut self.lower, None);
-            self.upper = Bsr::default();
-        }
-        std::mem::replace(&mut self.a, a)
-    }
-
     /// The values of this level for the matrix `a` with near-null space `null`, on the kept
     /// structure: the inverse diagonal, the tentative and smoothed prolongators, the restriction,
     /// and the coarse matrix `P^T A P` into `coarse` (which holds its pattern). Returns the coarse
     /// near-null space.
     fn compute(
         &mut self,
-        a: &Bsr<B>,
+        a: &SymBsr<B>,
         null: &[Block<B>],
         omega: f64,
-        coarse: &mut Bsr<B>,
+        coarse: &mut SymBsr<B>,
         slot: &mut Vec<usize>,
     ) -> Result<Vec<Block<B>>, String> {
         inverse_diagonal(a, &mut self.dinv)?;
@@ -618,21 +527,14 @@ impl<const B: usize> Level<B> {
         // P = (I - w D^-1 A) P_t, each row as soon as its row of A P_t is summed (the pattern of
         // A P_t contains P_t's: one block per row, in the aggregate's column).
         let (pt, dinv, w) = (&self.pt, &self.dinv, omega / self.rho);
-        a.matmul_values(pt, &mut self.p, slot, |i, cols, vals| {
+        matmul_values(a, pt, &mut self.p, slot, |i, cols, vals| {
             let (c0, t, d) = (pt.col[i], pt.val[i], dinv[i]);
             for (&c, v) in cols.iter().zip(vals) {
                 let m = (d * *v) * (-w);
                 *v = if c == c0 { t + m } else { m };
             }
         });
-        a.galerkin_values(
-            &self.p,
-            &self.ap,
-            coarse,
-            &self.coarse_mirror,
-            slot,
-            &mut Vec::new(),
-        );
+        galerkin_values(a, &self.p, &self.ap, coarse, slot, &mut Vec::new());
         Ok(coarse_null)
     }
 }
@@ -641,7 +543,7 @@ impl<const B: usize> Level<B> {
 pub struct Amg<const B: usize> {
     levels: Vec<Level<B>>,
     coarse: nalgebra::Cholesky<f64, nalgebra::Dyn>,
-    coarse_a: Bsr<B>,
+    coarse_a: SymBsr<B>,
     settings: AmgSettings,
     /// One set of vectors per level, reused by every V-cycle.
     work: std::sync::Mutex<Vec<Work>>,
@@ -650,15 +552,15 @@ pub struct Amg<const B: usize> {
 impl<const B: usize> Amg<B> {
     /// Builds the hierarchy of `a` with near-null space `null` (per block row, `B` columns).
     /// Errors when a diagonal block or the coarsest matrix is not positive definite.
-    pub fn new(a: Bsr<B>, null: Vec<Block<B>>, settings: AmgSettings) -> Result<Self, String> {
+    pub fn new(a: SymBsr<B>, null: Vec<Block<B>>, settings: AmgSettings) -> Result<Self, String> {
         if settings.sweeps == 0 || !(settings.omega > 0.0 && settings.omega < 2.0) {
             return Err(format!(
                 "AMG settings: sweeps must be >= 1 and omega in (0, 2), got {} and {}",
                 settings.sweeps, settings.omega
             ));
         }
-        if null.len() != a.rows() || a.rows() != a.cols {
-            return Err("AMG: a square matrix and one near-null-space block per row".into());
+        if null.len() != a.rows() {
+            return Err("AMG: one near-null-space block per row of the matrix".into());
         }
         let mut levels = Vec::new();
         let mut a = a;
@@ -672,39 +574,30 @@ impl<const B: usize> Amg<B> {
             // The structure: every product's pattern and the damping's rho; then the values.
             let aggregates = Aggregates::new(agg, naggs);
             let pt = aggregates.pattern();
-            let p = a.product_pattern(&pt);
+            let full = a.full_structure();
+            let p = Structure::product(full.as_ref(), pt.pattern(), pt.cols);
+            let p = Bsr::with_pattern(p, pt.cols);
             let (ptr, col, _) = p.transpose_pattern();
             let r = Structure { ptr, col };
-            let ap = a.product_structure(&p);
+            let ap = Structure::product(full.as_ref(), p.pattern(), p.cols);
+            drop(full);
             let coarse = Structure::product(r.as_ref(), ap.as_ref(), p.cols);
-            let mut coarse = Bsr {
-                rows: p.cols,
-                cols: p.cols,
-                val: vec![Block::<B>::zeros(); coarse.col.len()],
-                ptr: coarse.ptr,
-                col: coarse.col,
-            };
-            let (ptr_t, col_t, coarse_mirror) = coarse.transpose_pattern();
-            if ptr_t != coarse.ptr || col_t != coarse.col {
-                return Err("AMG: the Galerkin product's pattern is not symmetric".into());
-            }
+            let mut coarse = SymBsr::from_pattern(coarse.as_ref())
+                .map_err(|e| format!("AMG: the Galerkin product's pattern: {e}"))?;
             let mut dinv = Vec::new();
             inverse_diagonal(&a, &mut dinv)?;
             let rho = spectral_radius(&a, &dinv);
             let mut level = Level {
-                a: Bsr::default(),
-                lower: Bsr::default(),
-                upper: Bsr::default(),
+                a: SymBsr::default(),
                 dinv,
                 p,
                 aggregates,
                 pt,
                 rho,
                 ap,
-                coarse_mirror,
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
-            level.set_matrix(a, settings.sweeps);
+            level.a = a;
             levels.push(level);
             a = coarse;
         }
@@ -732,24 +625,23 @@ impl<const B: usize> Amg<B> {
     ///
     /// Returns the previous finest matrix (a buffer of the same pattern for the next call). After
     /// an error the hierarchy must not be used.
-    pub fn rebuild(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
-        let fine = self.matrix();
-        if a.rows != fine.rows || a.col != fine.col || null.len() != a.rows {
+    pub fn rebuild(&mut self, a: SymBsr<B>, null: Vec<Block<B>>) -> Result<SymBsr<B>, String> {
+        if !a.same_pattern(self.matrix()) || null.len() != a.rows() {
             return Err("the matrix pattern differs from the hierarchy's".into());
         }
         self.recompute(a, null)
     }
 
     /// [`Amg::rebuild`] with the finest matrix's new values written by `fill` into the hierarchy's
-    /// own (which `fill` finds holding the previous values; [`Bsr`]'s methods change values only),
+    /// own (which `fill` finds holding the previous values; [`SymBsr`]'s methods change values only),
     /// so no second matrix of the finest pattern is kept (at 10^6 poses 360 MB). After an error the
     /// hierarchy must not be used.
     pub fn rebuild_in_place(
         &mut self,
-        fill: impl FnOnce(&mut Bsr<B>),
+        fill: impl FnOnce(&mut SymBsr<B>),
         null: Vec<Block<B>>,
     ) -> Result<(), String> {
-        if null.len() != self.matrix().rows {
+        if null.len() != self.matrix().rows() {
             return Err("one near-null-space block per row of the matrix".into());
         }
         let fine = match self.levels.first_mut() {
@@ -763,7 +655,7 @@ impl<const B: usize> Amg<B> {
 
     /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns
     /// the previous finest matrix.
-    fn recompute(&mut self, a: Bsr<B>, null: Vec<Block<B>>) -> Result<Bsr<B>, String> {
+    fn recompute(&mut self, a: SymBsr<B>, null: Vec<Block<B>>) -> Result<SymBsr<B>, String> {
         let (mut a, mut null) = (a, null);
         let mut given = None;
         let mut slot = Vec::new();
@@ -774,7 +666,7 @@ impl<const B: usize> Amg<B> {
             };
             let lev = &mut self.levels[l];
             null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut slot)?;
-            let previous = lev.set_matrix(a, self.settings.sweeps);
+            let previous = std::mem::replace(&mut lev.a, a);
             if l == 0 {
                 given = Some(previous);
             }
@@ -786,7 +678,7 @@ impl<const B: usize> Amg<B> {
     }
 
     /// The finest matrix, the one the hierarchy preconditions.
-    pub fn matrix(&self) -> &Bsr<B> {
+    pub fn matrix(&self) -> &SymBsr<B> {
         self.levels.first().map_or(&self.coarse_a, |l| &l.a)
     }
 
@@ -838,10 +730,9 @@ impl<const B: usize> Amg<B> {
             let mut sweep = Sweep::FromZero;
             for k in 1..self.settings.sweeps {
                 if k == 1 {
-                    lower_sweep_from_zero(&lev.lower, &lev.dinv, b, x);
-                    r.iter_mut().for_each(|v| *v = 0.0);
+                    lower_sweep_from_zero(&lev.a.lower, &lev.dinv, b, x);
                 } else {
-                    triangle_sweep(&lev.upper, &lev.dinv, b, x, r, false);
+                    gauss_seidel(&lev.a, &lev.dinv, b, x, Sweep::Forward);
                 }
                 sweep = Sweep::Forward;
             }
@@ -858,7 +749,7 @@ impl<const B: usize> Amg<B> {
             // `r` is free again: the backward sweeps' accumulator.
             r.iter_mut().for_each(|v| *v = 0.0);
             for _ in 0..self.settings.sweeps {
-                triangle_sweep(&lev.lower, &lev.dinv, b, x, r, true);
+                triangle_sweep(&lev.a.lower, &lev.dinv, b, x, r, true);
             }
         }
     }
@@ -891,7 +782,7 @@ impl std::error::Error for CgError {}
 /// `||b - a x|| <= rel_tol ||b||`; returns the iterations. Every iterate decreases
 /// `1/2 x^T a x - b^T x`, so on [`CgError::NotConverged`] `x` is still a descent step.
 pub fn pcg<const B: usize>(
-    a: &Bsr<B>,
+    a: &SymBsr<B>,
     precondition: impl Fn(&[f64], &mut [f64]),
     b: &[f64],
     x: &mut [f64],
@@ -967,12 +858,10 @@ impl Work {
 }
 
 /// The inverses of the diagonal blocks, into `out` (its allocation is reused).
-fn inverse_diagonal<const B: usize>(a: &Bsr<B>, out: &mut Vec<Block<B>>) -> Result<(), String> {
+fn inverse_diagonal<const B: usize>(a: &SymBsr<B>, out: &mut Vec<Block<B>>) -> Result<(), String> {
     out.clear();
-    for i in 0..a.rows {
-        let inv =
-            spd_inverse(&a.diagonal_block(i)).ok_or("a diagonal block is not positive definite")?;
-        out.push(inv);
+    for d in &a.diag {
+        out.push(spd_inverse(d).ok_or("a diagonal block is not positive definite")?);
     }
     Ok(())
 }
@@ -992,14 +881,14 @@ fn spd_inverse<const B: usize>(m: &Block<B>) -> Option<Block<B>> {
 
 /// The dense Cholesky factorization of a (small) block matrix.
 fn dense_cholesky<const B: usize>(
-    a: &Bsr<B>,
+    a: &SymBsr<B>,
 ) -> Result<nalgebra::Cholesky<f64, nalgebra::Dyn>, String> {
     let n = B * a.rows();
     let mut dense = DMatrix::<f64>::zeros(n, n);
     for i in 0..a.rows() {
-        for (j, m) in a.row(i) {
-            dense.view_mut((B * i, B * j), (B, B)).copy_from(m);
-        }
+        a.for_each_in_row(i, |j, m| {
+            dense.view_mut((B * i, B * j), (B, B)).copy_from(m)
+        });
     }
     dense
         .cholesky()
@@ -1020,7 +909,7 @@ enum Sweep {
 /// the diagonal are read only when `upper` (rows are sorted by column).
 #[inline(always)]
 fn relax_row<const B: usize>(
-    a: &Bsr<B>,
+    a: &SymBsr<B>,
     dinv: &[Block<B>],
     b: &[f64],
     x: &[f64],
@@ -1029,25 +918,21 @@ fn relax_row<const B: usize>(
 ) -> ([f64; B], [f64; B]) {
     let mut s = [0.0; B];
     s.copy_from_slice(&b[B * i..B * i + B]);
-    for (j, m) in a.row(i) {
-        if j == i {
-            if !upper {
-                break;
-            }
-        } else {
-            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
-        }
+    for (j, m) in a.lower.row(i) {
+        mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+    }
+    if upper {
+        a.for_each_upper(i, |j, m| mul_add(&mut s, m, &x[B * j..B * j + B], -1.0));
     }
     let mut y = [0.0; B];
     mul_add(&mut y, &dinv[i], &s, 1.0);
     (y, s)
 }
 
-/// One block Gauss-Seidel sweep on `A x = b`, reading whole rows (the reference the V-cycle's
-/// triangle sweeps are tested against).
-#[cfg(test)]
+/// One block Gauss-Seidel sweep on `A x = b`, reading whole rows (the V-cycle's from a third sweep
+/// per side on, and the reference its triangle sweeps are tested against).
 fn gauss_seidel<const B: usize>(
-    a: &Bsr<B>,
+    a: &SymBsr<B>,
     dinv: &[Block<B>],
     b: &[f64],
     x: &mut [f64],
@@ -1058,44 +943,8 @@ fn gauss_seidel<const B: usize>(
         x[B * i..B * i + B].copy_from_slice(&y);
     };
     match sweep {
-        Sweep::Backward => (0..a.rows).rev().for_each(&mut visit),
-        Sweep::Forward | Sweep::FromZero => (0..a.rows).for_each(&mut visit),
-    }
-}
-
-/// The strict lower triangle of `a` (rows sorted by column) into `lower`, and the strict upper one
-/// into `upper` if given, reusing their allocations.
-fn split_triangles<const B: usize>(a: &Bsr<B>, lower: &mut Bsr<B>, mut upper: Option<&mut Bsr<B>>) {
-    // Each strict triangle of a symmetric pattern holds half the off-diagonal blocks.
-    let half = a.nnz_blocks().saturating_sub(a.rows) / 2;
-    for t in std::iter::once(&mut *lower).chain(upper.as_deref_mut()) {
-        t.rows = a.rows;
-        t.cols = a.cols;
-        t.ptr.clear();
-        t.ptr.reserve(a.rows + 1);
-        t.ptr.push(0);
-        t.col.clear();
-        t.col.reserve(half);
-        t.val.clear();
-        t.val.reserve(half);
-    }
-    for i in 0..a.rows {
-        for (j, m) in a.row(i) {
-            let t = match j.cmp(&i) {
-                std::cmp::Ordering::Less => &mut *lower,
-                std::cmp::Ordering::Equal => continue,
-                std::cmp::Ordering::Greater => match upper.as_deref_mut() {
-                    Some(u) => u,
-                    None => break,
-                },
-            };
-            t.col.push(j as Col);
-            t.val.push(*m);
-        }
-        lower.ptr.push(lower.col.len());
-        if let Some(u) = upper.as_deref_mut() {
-            u.ptr.push(u.col.len());
-        }
+        Sweep::Backward => (0..a.rows()).rev().for_each(&mut visit),
+        Sweep::Forward | Sweep::FromZero => (0..a.rows()).for_each(&mut visit),
     }
 }
 
@@ -1157,7 +1006,7 @@ fn triangle_sweep<const B: usize>(
 /// by `-A_ji d_i = -A_ij^T d_i`, read from row `i`'s blocks left of the diagonal; row `i`'s own
 /// residual starts at `s_i - A_ii x_i`, where `s_i` is what the step solved against.
 fn forward_sweep_with_residual<const B: usize>(
-    a: &Bsr<B>,
+    a: &SymBsr<B>,
     dinv: &[Block<B>],
     b: &[f64],
     x: &mut [f64],
@@ -1165,7 +1014,7 @@ fn forward_sweep_with_residual<const B: usize>(
     sweep: Sweep,
 ) {
     debug_assert!(sweep != Sweep::Backward);
-    for i in 0..a.rows {
+    for i in 0..a.rows() {
         let (y, s) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
         // From zero the old x_i is 0, whatever `x` holds.
         let mut d = y;
@@ -1176,16 +1025,10 @@ fn forward_sweep_with_residual<const B: usize>(
         }
         x[B * i..B * i + B].copy_from_slice(&y);
         let mut own = s;
-        for (j, m) in a.row(i) {
-            if j > i {
-                break;
-            }
-            if j == i {
-                mul_add(&mut own, m, &y, -1.0);
-            } else {
-                mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
-            }
+        for (j, m) in a.lower.row(i) {
+            mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
         }
+        mul_add(&mut own, &a.diag[i], &y, -1.0);
         r[B * i..B * i + B].copy_from_slice(&own);
     }
 }
@@ -1198,16 +1041,16 @@ fn forward_sweep_with_residual<const B: usize>(
 /// city level 1 has 12,509 rows and 3.0e5 blocks instead of 18,729 and 5.9e5 in row order (45 tCG
 /// steps instead of 42, solve 3.9-4.1 s instead of 5.2-5.4 s); at 10^6 126,573 rows and 3.0e6
 /// blocks instead of 188,763 and 5.9e6 (solve 87.5 -> 73.6 s).
-fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
+fn aggregate<const B: usize>(a: &SymBsr<B>) -> (Vec<usize>, usize) {
     const FREE: usize = usize::MAX;
     let n = a.rows();
     let mut agg = vec![FREE; n];
     let mut count = 0;
     let mut by_degree: Vec<usize> = (0..n).collect();
-    by_degree.sort_by_key(|&i| std::cmp::Reverse(a.ptr[i + 1] - a.ptr[i]));
+    by_degree.sort_by_key(|&i| std::cmp::Reverse(a.row_len(i)));
     for i in by_degree {
-        if agg[i] == FREE && a.row(i).all(|(j, _)| agg[j] == FREE) {
-            for (j, _) in a.row(i) {
+        if agg[i] == FREE && a.row_columns(i).all(|j| agg[j] == FREE) {
+            for j in a.row_columns(i) {
                 agg[j] = count;
             }
             agg[i] = count;
@@ -1217,7 +1060,7 @@ fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
     let first = agg.clone();
     for (i, g) in agg.iter_mut().enumerate() {
         if *g == FREE
-            && let Some((j, _)) = a.row(i).find(|&(j, _)| first[j] != FREE)
+            && let Some(j) = a.row_columns(i).find(|&j| first[j] != FREE)
         {
             *g = first[j];
         }
@@ -1225,7 +1068,7 @@ fn aggregate<const B: usize>(a: &Bsr<B>) -> (Vec<usize>, usize) {
     for i in 0..n {
         if agg[i] == FREE {
             agg[i] = count;
-            for (j, _) in a.row(i) {
+            for j in a.row_columns(i) {
                 if agg[j] == FREE {
                     agg[j] = count;
                 }
@@ -1350,7 +1193,7 @@ impl Aggregates {
 }
 
 /// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.
-fn spectral_radius<const B: usize>(a: &Bsr<B>, dinv: &[Block<B>]) -> f64 {
+fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &[Block<B>]) -> f64 {
     let n = B * a.rows();
     let mut v: Vec<f64> = (0..n)
         .map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0)
@@ -1390,15 +1233,45 @@ mod tests {
     use rand::rngs::StdRng;
     use rand::{RngExt, SeedableRng};
 
-    fn dense(a: &Bsr<3>) -> DMatrix<f64> {
-        let mut d = DMatrix::zeros(3 * a.rows, 3 * a.cols);
-        for i in 0..a.rows {
-            for (j, m) in a.row(i) {
+    fn dense_rows(a: &impl BlockRows<3>, cols: usize) -> DMatrix<f64> {
+        let mut d = DMatrix::zeros(3 * a.num_rows(), 3 * cols);
+        for i in 0..a.num_rows() {
+            a.visit_row(i, |j, m| {
                 let mut v = d.view_mut((3 * i, 3 * j), (3, 3));
                 v += m;
-            }
+            });
         }
         d
+    }
+
+    fn dense(a: &Bsr<3>) -> DMatrix<f64> {
+        dense_rows(a, a.cols)
+    }
+
+    fn dense_sym(a: &SymBsr<3>) -> DMatrix<f64> {
+        dense_rows(a, a.rows())
+    }
+
+    /// `a` with each diagonal block scaled by `diag(i)` and each strict-lower block `(i, j)` by
+    /// `off(i, j)` (its mirror with it).
+    fn scaled(
+        a: &SymBsr<3>,
+        diag: impl Fn(usize) -> f64,
+        off: impl Fn(usize, usize) -> f64,
+    ) -> SymBsr<3> {
+        let mut s = a.clone();
+        for i in 0..s.rows() {
+            s.diag[i] *= diag(i);
+            for k in s.lower.ptr[i]..s.lower.ptr[i + 1] {
+                s.lower.val[k] *= off(i, s.lower.col[k] as usize);
+            }
+        }
+        s
+    }
+
+    /// Whether two matrices of one pattern hold the same values bit for bit.
+    fn same_values(a: &SymBsr<3>, b: &SymBsr<3>) -> bool {
+        a.diag == b.diag && a.lower.val == b.lower.val
     }
 
     fn random_block(rng: &mut StdRng) -> Matrix3<f64> {
@@ -1453,7 +1326,7 @@ mod tests {
     /// A `side x side` grid of poses with 3x3 SPD edge weights, connected like a Laplacian
     /// (`W` on both diagonals, `-W` off the diagonal) and pinned at block 0: SPD, and the
     /// block-constant vectors span its near-null space.
-    fn grid(side: usize, rng: &mut StdRng) -> Bsr<3> {
+    fn grid(side: usize, rng: &mut StdRng) -> SymBsr<3> {
         let n = side * side;
         let mut diag = vec![Matrix3::zeros(); n];
         let mut off = Vec::new();
@@ -1476,11 +1349,11 @@ mod tests {
             }
         }
         diag[0] += Matrix3::identity();
-        Bsr::symmetric(&diag, &off)
+        SymBsr::symmetric(&diag, &off)
     }
 
     /// [`grid`] from a seed, with its inverse diagonal blocks (the smoother's).
-    fn grid_and_inverse_diagonal(side: usize, seed: u64) -> (Bsr<3>, Vec<Matrix3<f64>>) {
+    fn grid_and_inverse_diagonal(side: usize, seed: u64) -> (SymBsr<3>, Vec<Matrix3<f64>>) {
         let a = grid(side, &mut StdRng::seed_from_u64(seed));
         let mut dinv = Vec::new();
         inverse_diagonal(&a, &mut dinv).unwrap();
@@ -1508,6 +1381,21 @@ mod tests {
         a.mul_vec(&x, &mut y);
         let yd = dense(&a) * nalgebra::DVector::from_vec(x);
         assert!(y.iter().zip(yd.iter()).all(|(p, q)| (p - q).abs() < 1e-12));
+        // A symmetric matrix stored as its diagonal and lower triangle, times a sparse one and a
+        // vector: its rows read the upper blocks through their mirrors.
+        let s = grid(4, &mut StdRng::seed_from_u64(11));
+        let c = sparse(16, 5);
+        let pattern = Structure::product(s.full_structure().as_ref(), c.pattern(), c.cols);
+        let mut sc = Bsr::with_pattern(pattern, c.cols);
+        matmul_values(&s, &c, &mut sc, &mut Vec::new(), |_, _, _| {});
+        assert!(err(dense(&sc), dense_sym(&s) * dense(&c)) < 1e-12);
+        assert_eq!(dense_sym(&s), dense_sym(&s).transpose());
+        let x: Vec<f64> = (0..48).map(|k| (0.5 * k as f64).cos()).collect();
+        let mut y = vec![0.0; 48];
+        let xy = s.mul_vec_dot(&x, &mut y);
+        let yd = dense_sym(&s) * nalgebra::DVector::from_vec(x.clone());
+        assert!(y.iter().zip(yd.iter()).all(|(p, q)| (p - q).abs() < 1e-12));
+        assert!((xy - yd.dot(&nalgebra::DVector::from_vec(x))).abs() < 1e-10);
     }
 
     #[test]
@@ -1521,8 +1409,8 @@ mod tests {
         assert!(amg.num_levels() >= 2);
         let (fine, p) = (&amg.levels[0].a, &amg.levels[0].p);
         let coarse = amg.levels.get(1).map_or(&amg.coarse_a, |l| &l.a);
-        let galerkin = dense(p).transpose() * dense(fine) * dense(p);
-        let c = dense(coarse);
+        let galerkin = dense(p).transpose() * dense_sym(fine) * dense(p);
+        let c = dense_sym(coarse);
         assert!((&c - &galerkin).abs().max() < 1e-10 * galerkin.abs().max());
         assert_eq!((&c - c.transpose()).abs().max(), 0.0);
     }
@@ -1582,10 +1470,8 @@ mod tests {
         assert_eq!(full, lower);
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
         // The same from the strict lower triangle alone.
-        let (mut l, mut u) = (Bsr::default(), Bsr::default());
-        split_triangles(&a, &mut l, Some(&mut u));
         let mut split = vec![7.0; b.len()];
-        lower_sweep_from_zero(&l, &dinv, &b, &mut split);
+        lower_sweep_from_zero(&a.lower, &dinv, &b, &mut split);
         assert_eq!(full, split);
         // A V-cycle reuses its vectors: with one to three sweeps per side, the same right-hand
         // side gives the same result after another one.
@@ -1611,16 +1497,14 @@ mod tests {
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).sin()).collect();
         let x0: Vec<f64> = (0..n).map(|k| (0.7 * k as f64).cos()).collect();
-        let (mut l, mut u) = (Bsr::default(), Bsr::default());
-        split_triangles(&a, &mut l, Some(&mut u));
-        assert_eq!(l.nnz_blocks() + u.nnz_blocks() + a.rows(), a.nnz_blocks());
-        assert!(l.row(0).next().is_none() && u.row(a.rows() - 1).next().is_none());
+        assert!(a.lower.row(0).next().is_none());
         // The accumulator starts zero and each sweep leaves it zero for the next.
         let mut acc = vec![0.0; n];
-        for (t, sweep, backward) in [(&u, Sweep::Forward, false), (&l, Sweep::Backward, true)] {
+        for _ in 0..2 {
+            let backward = true;
             let (mut full, mut one) = (x0.clone(), x0.clone());
-            gauss_seidel(&a, &dinv, &b, &mut full, sweep);
-            triangle_sweep(t, &dinv, &b, &mut one, &mut acc, backward);
+            gauss_seidel(&a, &dinv, &b, &mut full, Sweep::Backward);
+            triangle_sweep(&a.lower, &dinv, &b, &mut one, &mut acc, backward);
             assert!(
                 acc.iter().all(|&v| v == 0.0),
                 "the sweep left its accumulator dirty"
@@ -1692,7 +1576,7 @@ mod tests {
             while k < reached.len() {
                 let i = reached[k];
                 k += 1;
-                for (j, _) in a.row(i) {
+                for j in a.row_columns(i) {
                     if agg[j] == g && !reached.contains(&j) {
                         reached.push(j);
                     }
@@ -1703,21 +1587,39 @@ mod tests {
     }
 
     #[test]
-    fn symmetric_pattern_slots_address_the_right_blocks() {
-        let pairs = [(0, 2), (2, 1), (0, 2)];
-        let (mut a, d, s) = Bsr::<3>::symmetric_pattern(3, &pairs);
+    fn edge_pattern_slots_address_the_right_blocks() {
+        let ends = [Some((0, 2)), None, Some((2, 1)), Some((0, 2)), Some((1, 1))];
+        let (mut a, s) = SymBsr::<3>::edge_pattern(3, ends);
+        assert!(matches!(
+            s[..],
+            [
+                Some(Slot::Upper(_)),
+                None,
+                Some(Slot::Lower(_)),
+                Some(Slot::Upper(_)),
+                Some(Slot::Diagonal(1))
+            ]
+        ));
+        assert_eq!(s[0], s[3], "parallel edges share their slot");
         let m = Matrix3::from_fn(|i, j| (3 * i + j) as f64);
-        for &(ij, ji) in &s {
-            a.add(ij, &m);
-            a.add(ji, &m.transpose());
+        for &slot in s.iter().flatten() {
+            a.add_pair(slot, &m);
         }
-        a.add(d[1], &Matrix3::identity());
-        let full = dense(&a);
+        a.add_diagonal(1, &Matrix3::identity());
+        let full = dense_sym(&a);
         assert_eq!(full.view((0, 6), (3, 3)), 2.0 * m);
         assert_eq!(full.view((6, 0), (3, 3)), 2.0 * m.transpose());
         assert_eq!(full.view((6, 3), (3, 3)), m);
-        assert_eq!(full.view((3, 3), (3, 3)), Matrix3::identity());
-        assert_eq!(a.nnz_blocks(), 3 + 4);
+        assert_eq!(full.view((3, 6), (3, 3)), m.transpose());
+        // The self-loop's block and its mirror both land on the diagonal.
+        assert_eq!(
+            full.view((3, 3), (3, 3)),
+            Matrix3::identity() + m + m.transpose()
+        );
+        assert_eq!((a.nnz_blocks(), a.lower_blocks()), (3 + 4, 2));
+        // Setting a slot writes the block and its mirror, over what they held.
+        a.set_pair(s[0].unwrap(), &Matrix3::identity());
+        assert_eq!(dense_sym(&a).view((0, 6), (3, 3)), Matrix3::identity());
     }
 
     #[test]
@@ -1729,13 +1631,14 @@ mod tests {
             .filter(|(i, j)| i != j)
             .collect();
         pairs.extend_from_within(..20);
-        let (a, _, _) = Bsr::<3>::symmetric_pattern(n, &pairs);
+        let (a, _) = SymBsr::<3>::edge_pattern(n, pairs.iter().copied().map(Some));
         let off: Vec<_> = pairs
             .iter()
             .map(|&(i, j)| (i, j, Matrix3::zeros()))
             .collect();
         let b = Bsr::<3>::symmetric(&vec![Matrix3::zeros(); n], &off);
-        assert_eq!((&a.ptr, &a.col), (&b.ptr, &b.col));
+        let full = a.full_structure();
+        assert_eq!((&full.ptr, &full.col), (&b.ptr, &b.col));
     }
 
     #[test]
@@ -1805,14 +1708,10 @@ mod tests {
         let (mut v1, mut v2) = (vec![0.0; n], vec![0.0; n]);
         h.vcycle(&b, &mut v1);
         // Twice the matrix (same D^-1 A, so the same prolongators): half the V-cycle.
-        let mut a2 = a.clone();
-        a2.val.iter_mut().for_each(|m| *m *= 2.0);
+        let a2 = scaled(&a, |_| 2.0, |_, _| 2.0);
         let old = h.rebuild(a2, null.clone()).unwrap();
         h.vcycle(&b, &mut v2);
-        assert!(
-            old.val.iter().zip(&a.val).all(|(p, q)| p == q),
-            "the old matrix comes back"
-        );
+        assert!(same_values(&old, &a), "the old matrix comes back");
         let worst = v1
             .iter()
             .zip(&v2)
@@ -1836,22 +1735,16 @@ mod tests {
         );
         // New values on the same pattern, still SPD: each edge's blocks scaled by 1/2 to 1 (the
         // same for both), each diagonal block by 1 to 1.6.
-        let mut a2 = a.clone();
-        for i in 0..a2.rows {
-            for k in a2.ptr[i]..a2.ptr[i + 1] {
-                let j = a2.col[k] as usize;
-                a2.val[k] *= if i == j {
-                    1.0 + 0.1 * (i % 7) as f64
-                } else {
-                    0.5 + 0.25 * ((i.min(j) * 31 + i.max(j) * 17) % 3) as f64
-                };
-            }
-        }
+        let a2 = scaled(
+            &a,
+            |i| 1.0 + 0.1 * (i % 7) as f64,
+            |i, j| 0.5 + 0.25 * ((j * 31 + i * 17) % 3) as f64,
+        );
         moved.rebuild(a2.clone(), null.clone()).unwrap();
         in_place
             .rebuild_in_place(|m| m.copy_values_from(&a2), null.clone())
             .unwrap();
-        assert!(in_place.matrix().val == a2.val);
+        assert!(same_values(in_place.matrix(), &a2));
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let (mut v1, mut v2) = (vec![0.0; n], vec![0.0; n]);
@@ -1871,8 +1764,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(3);
         let mut a = grid(20, &mut rng);
         let null = vec![Matrix3::identity(); a.rows()];
-        let d5 = (a.ptr[5]..a.ptr[6]).find(|&k| a.col[k] == 5).unwrap();
-        a.val[d5] = -Matrix3::identity();
+        a.diag[5] = -Matrix3::identity();
         assert!(Amg::new(a, null.clone(), AmgSettings::default()).is_err());
         let bad = AmgSettings {
             sweeps: 0,
@@ -1888,8 +1780,7 @@ mod tests {
             .is_err()
         );
         let small = grid(3, &mut rng);
-        let mut flipped = small.clone();
-        flipped.val.iter_mut().for_each(|m| *m = -*m);
+        let flipped = scaled(&small, |_| -1.0, |_, _| -1.0);
         assert!(Amg::new(flipped, null[..9].to_vec(), AmgSettings::default()).is_err());
         assert!(Amg::new(small, null[..9].to_vec(), AmgSettings::default()).is_ok());
     }

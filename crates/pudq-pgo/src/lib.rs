@@ -20,7 +20,7 @@
 #![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Vector3};
-use posegraph::amg::{Amg, AmgSettings, Bsr};
+use posegraph::amg::{Amg, AmgSettings, EdgeSlots, Slot, SymBsr};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
 use pudq::{Pose2, Pudq, euclidean_to_pudq_info, se2_to_pudq_info};
@@ -228,30 +228,26 @@ enum GaussNewtonBlock {
     Edge(usize),
 }
 
-/// Where the Gauss-Newton blocks go in the multigrid's finest matrix: the diagonal slot of each
-/// free vertex, and the `(i, j)` and `(j, i)` slots of each edge between free vertices.
+/// Where the Gauss-Newton blocks of the edges between free vertices go in the multigrid's finest
+/// matrix (a free vertex's diagonal block is its own row's).
 struct AmgSlots {
-    diag: Vec<usize>,
-    edge: Vec<Option<(usize, usize)>>,
-    /// Per edge, whether it is the first to write its slots (parallel edges share them), so that
-    /// the assembly sets them instead of clearing the whole matrix first.
+    edge: EdgeSlots,
+    /// Per edge, whether it is the first to write its slot (parallel edges share them), so that
+    /// the assembly sets it instead of clearing the whole matrix first.
     first: Vec<bool>,
 }
 
 impl AmgSlots {
-    fn new(slots: usize, diag: Vec<usize>, edge: Vec<Option<(usize, usize)>>) -> Self {
-        let mut claimed = vec![false; slots];
-        diag.iter().for_each(|&d| claimed[d] = true);
+    fn new(lower_blocks: usize, edge: EdgeSlots) -> Self {
+        let mut claimed = vec![false; lower_blocks];
         let first = (edge.iter())
-            .map(|e| {
-                e.is_some_and(|(ij, ji)| {
-                    let first = !claimed[ij];
-                    (claimed[ij], claimed[ji]) = (true, true);
-                    first
-                })
+            .map(|e| match *e {
+                Some(Slot::Lower(k) | Slot::Upper(k)) => !std::mem::replace(&mut claimed[k], true),
+                // A self-loop's block adds to the vertex's own, cleared first.
+                Some(Slot::Diagonal(_)) | None => false,
             })
             .collect();
-        AmgSlots { diag, edge, first }
+        AmgSlots { edge, first }
     }
 }
 
@@ -665,13 +661,13 @@ impl PudqPgo {
                 rebuilt.map(|()| (h, slots))
             }
             _ => {
-                let (mut a, diag, edge) = Bsr::edge_pattern(
+                let (mut a, edge) = SymBsr::edge_pattern(
                     self.num_free,
                     self.edges
                         .iter()
                         .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
                 );
-                let slots = AmgSlots::new(a.nnz_blocks(), diag, edge);
+                let slots = AmgSlots::new(a.lower_blocks(), edge);
                 self.fill_amg_matrix(&mut a, &slots);
                 Amg::new(a, rigid, self.amg_settings).map(|h| (h, slots))
             }
@@ -692,22 +688,20 @@ impl PudqPgo {
 
     /// The Gauss-Newton matrix at the current point into `a`, of the pattern whose slots are
     /// `slots`.
-    fn fill_amg_matrix(&self, a: &mut Bsr<3>, slots: &AmgSlots) {
-        // Every slot is a diagonal one or some edge's: clearing the diagonal and setting each
-        // edge's slots at their first write (as `0 + block`, what clearing and adding gives) is a
-        // pass over the matrix fewer (at 10^6 poses 360 MB).
+    fn fill_amg_matrix(&self, a: &mut SymBsr<3>, slots: &AmgSlots) {
+        // Every block is a diagonal one or some edge's: clearing the diagonal and setting each
+        // edge's block at its first write (as `0 + block`, what clearing and adding gives) is a
+        // pass over the matrix fewer (at 10^6 poses 150 MB).
         let zero = Matrix3::zeros();
-        slots.diag.iter().for_each(|&d| a.set(d, &zero));
+        a.clear_diagonal();
         self.gauss_newton_blocks(|at, block| match at {
-            GaussNewtonBlock::Diagonal(f) => a.add(slots.diag[f], block),
+            GaussNewtonBlock::Diagonal(f) => a.add_diagonal(f, block),
             GaussNewtonBlock::Edge(k) => {
-                let (ij, ji) = slots.edge[k].expect("an edge between free vertices");
+                let slot = slots.edge[k].expect("an edge between free vertices");
                 if slots.first[k] {
-                    a.set(ij, &(zero + block));
-                    a.set(ji, &(zero + block.transpose()));
+                    a.set_pair(slot, &(zero + block));
                 } else {
-                    a.add(ij, block);
-                    a.add(ji, &block.transpose());
+                    a.add_pair(slot, block);
                 }
             }
         });
