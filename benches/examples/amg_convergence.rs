@@ -40,14 +40,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut p = PudqPgo::new(&g, InformationModel::Se2, Preconditioner::Amg)?.in_bandwidth_order();
     let x = p.to_problem_order(&x);
     let mut g_vec = vec![0.0; p.tangent_len()];
-    let mut timed = |p: &mut PudqPgo| {
-        p.linearize(&x, &mut g_vec);
+    let mut timed = |p: &mut PudqPgo, x: &Vec<pudq::Pudq>| {
+        p.linearize(x, &mut g_vec);
         let t = Instant::now();
         p.prepare_model();
         t.elapsed().as_secs_f64()
     };
-    let build = timed(&mut p);
-    let rebuild = timed(&mut p);
+    // The hierarchy is kept while no pose has rotated by `AMG_KEEP_MAX_ROTATION`, so a
+    // recomputation is timed at `x` after one at the whole map turned by 1e-3 rad.
+    let turn = pudq::Pudq::from_pose(&pudq::Pose2::new(0.0, 0.0, 1e-3));
+    let turned: Vec<pudq::Pudq> = x.iter().map(|q| turn.compose(q)).collect();
+    let build = timed(&mut p, &turned);
+    timed(&mut p, &x);
+    let rebuild = timed(&mut p, &turned);
+    timed(&mut p, &x);
     let n = g_vec.len();
     let (mut r, mut z, mut hd) = (g_vec.clone(), vec![0.0; n], vec![0.0; n]);
     let r0 = dot(&r, &r).sqrt();
