@@ -8,6 +8,7 @@
 //! V-cycle (forward block Gauss-Seidel sweeps before the coarse correction, as many backward after)
 //! is the preconditioner: symmetric and positive definite, as preconditioned CG requires.
 //! [`Amg::rebuild`] recomputes the values for a new matrix of the same pattern on the kept structure.
+//! Every level's matrix is a [`SymBsr`], its diagonal and strict lower triangle alone.
 //! Measured as PUDQ-RTR's tCG preconditioner: README, "Large maps".
 
 use nalgebra::{DMatrix, SMatrix, SVector};
@@ -725,8 +726,8 @@ impl<const B: usize> Amg<B> {
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let (b, x, r) = here[l].vectors((l == 0).then_some((b, &mut *x)));
-            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
-            // the next ones only the upper; the last also returns the residual.
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros);
+            // the next ones read whole rows, the last also returning the residual.
             let mut sweep = Sweep::FromZero;
             for k in 1..self.settings.sweeps {
                 if k == 1 {
