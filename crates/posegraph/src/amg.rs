@@ -1588,6 +1588,30 @@ mod tests {
     }
 
     #[test]
+    fn a_symmetric_matrix_needs_a_symmetric_pattern_with_every_diagonal_block() {
+        let pattern = |rows: &[&[Col]]| {
+            let mut ptr = vec![0];
+            let mut col = Vec::new();
+            for r in rows {
+                col.extend_from_slice(r);
+                ptr.push(col.len());
+            }
+            Structure { ptr, col }
+        };
+        let good = pattern(&[&[0, 2], &[1], &[0, 2]]);
+        let m = SymBsr::<3>::from_pattern(good.as_ref()).unwrap();
+        assert_eq!((m.rows(), m.nnz_blocks(), m.lower_blocks()), (3, 5, 1));
+        let full = m.full_structure();
+        assert_eq!((&full.ptr, &full.col), (&good.ptr, &good.col));
+        let no_diagonal = pattern(&[&[0, 2], &[0], &[0, 2]]);
+        let err = SymBsr::<3>::from_pattern(no_diagonal.as_ref()).unwrap_err();
+        assert!(err.contains("row 1 has no diagonal"), "{err}");
+        let asymmetric = pattern(&[&[0, 2], &[1], &[1, 2]]);
+        let err = SymBsr::<3>::from_pattern(asymmetric.as_ref()).unwrap_err();
+        assert!(err.contains("not symmetric"), "{err}");
+    }
+
+    #[test]
     fn edge_pattern_slots_address_the_right_blocks() {
         let ends = [Some((0, 2)), None, Some((2, 1)), Some((0, 2)), Some((1, 1))];
         let (mut a, s) = SymBsr::<3>::edge_pattern(3, ends);
