@@ -750,7 +750,7 @@ impl<const B: usize> Amg<B> {
             // `r` is free again: the backward sweeps' accumulator.
             r.iter_mut().for_each(|v| *v = 0.0);
             for _ in 0..self.settings.sweeps {
-                triangle_sweep(&lev.a.lower, &lev.dinv, b, x, r, true);
+                backward_sweep(&lev.a.lower, &lev.dinv, b, x, r);
             }
         }
     }
@@ -964,41 +964,36 @@ fn lower_sweep_from_zero<const B: usize>(l: &Bsr<B>, dinv: &[Block<B>], b: &[f64
     }
 }
 
-/// One block Gauss-Seidel sweep of the symmetric `A` that reads a single strict triangle `t`: the
-/// upper one forward, the lower one backward (`backward`). Row `i` pulls the not yet relaxed `x_j`
-/// through its own blocks of `t`, and takes the relaxed ones from `acc`, into which every relaxed
-/// row pushes `t_ij^T x_i` (the mirror block `A_ji`): half the matrix traffic of a sweep over
-/// whole rows, the same iterate up to rounding. `acc` is workspace, all zero on entry; each row
-/// clears its entries once it has read them (no row pushes to it after its visit), so `acc` is all
-/// zero again on return and the next sweep needs no pass to clear it.
-fn triangle_sweep<const B: usize>(
-    t: &Bsr<B>,
+/// One backward block Gauss-Seidel sweep of the symmetric `A` that reads only its strict lower
+/// triangle `l`. Row `i` pulls the not yet relaxed `x_j`, `j < i`, through its own blocks, and
+/// takes the relaxed ones from `acc`, into which every relaxed row pushes `l_ij^T x_i` (the mirror
+/// block `A_ji`): half the matrix traffic of a sweep over whole rows, the same iterate up to
+/// rounding. `acc` is workspace, all zero on entry; each row clears its entries once it has read
+/// them (no row pushes to it after its visit), so `acc` is all zero again on return and the next
+/// sweep needs no pass to clear it.
+fn backward_sweep<const B: usize>(
+    l: &Bsr<B>,
     dinv: &[Block<B>],
     b: &[f64],
     x: &mut [f64],
     acc: &mut [f64],
-    backward: bool,
 ) {
     let mut visit = |i: usize| {
         let mut s = [0.0; B];
         for c in 0..B {
             s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
         }
-        for (j, m) in t.row(i) {
+        for (j, m) in l.row(i) {
             mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
         }
         let mut y = [0.0; B];
         mul_add(&mut y, &dinv[i], &s, 1.0);
         x[B * i..B * i + B].copy_from_slice(&y);
-        for (j, m) in t.row(i) {
+        for (j, m) in l.row(i) {
             mul_add_transpose(&mut acc[B * j..B * j + B], m, &y, 1.0);
         }
     };
-    if backward {
-        (0..t.rows).rev().for_each(&mut visit);
-    } else {
-        (0..t.rows).for_each(&mut visit);
-    }
+    (0..l.rows).rev().for_each(&mut visit);
 }
 
 /// A forward sweep (`Forward` or `FromZero`) that also returns the residual `r = b - A x` of its
@@ -1493,22 +1488,23 @@ mod tests {
     }
 
     #[test]
-    fn sweeps_reading_one_triangle_are_the_full_row_sweeps() {
+    fn backward_sweeps_reading_the_lower_triangle_are_the_full_row_sweeps() {
         let (a, dinv) = grid_and_inverse_diagonal(9, 8);
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).sin()).collect();
         let x0: Vec<f64> = (0..n).map(|k| (0.7 * k as f64).cos()).collect();
         assert!(a.lower.row(0).next().is_none());
-        // The accumulator starts zero and each sweep leaves it zero for the next.
+        // Two consecutive sweeps, as the V-cycle's: the accumulator starts zero and each sweep
+        // leaves it zero for the next.
+        let (mut full, mut one) = (x0.clone(), x0.clone());
         let mut acc = vec![0.0; n];
-        for _ in 0..2 {
-            let backward = true;
-            let (mut full, mut one) = (x0.clone(), x0.clone());
+        for sweep in 0..2 {
+            let before = full.clone();
             gauss_seidel(&a, &dinv, &b, &mut full, Sweep::Backward);
-            triangle_sweep(&a.lower, &dinv, &b, &mut one, &mut acc, backward);
+            backward_sweep(&a.lower, &dinv, &b, &mut one, &mut acc);
             assert!(
                 acc.iter().all(|&v| v == 0.0),
-                "the sweep left its accumulator dirty"
+                "sweep {sweep} left acc dirty"
             );
             let scale = full.iter().map(|v| v.abs()).fold(0.0, f64::max);
             let err = full
@@ -1516,8 +1512,8 @@ mod tests {
                 .zip(&one)
                 .map(|(p, q)| (p - q).abs())
                 .fold(0.0, f64::max);
-            assert!(err <= 1e-13 * scale, "backward {backward}: {err:e}");
-            assert!(full.iter().zip(&x0).any(|(p, q)| (p - q).abs() > 1e-3));
+            assert!(err <= 1e-13 * scale, "sweep {sweep}: {err:e}");
+            assert!(full.iter().zip(&before).any(|(p, q)| (p - q).abs() > 1e-6));
         }
     }
 
@@ -1648,7 +1644,7 @@ mod tests {
     }
 
     #[test]
-    fn symmetric_pattern_is_the_sorted_pattern_of_the_symmetric_matrix() {
+    fn edge_pattern_is_the_sorted_pattern_of_the_symmetric_matrix() {
         let mut rng = StdRng::seed_from_u64(9);
         let n = 50;
         let mut pairs: Vec<(usize, usize)> = (0..200)
