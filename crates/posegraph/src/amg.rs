@@ -213,10 +213,19 @@ impl<const B: usize> Bsr<B> {
         }
     }
 
+    /// Prefetches block row `i` (nothing past the last row).
+    #[inline(always)]
+    fn prefetch_row(&self, i: usize) {
+        if i < self.rows {
+            prefetch(&self.val[self.ptr[i]..self.ptr[i + 1]]);
+        }
+    }
+
     /// `y += self x`, each row's product summed first (as a product into a vector that is
     /// then added).
     pub fn mul_vec_add(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows {
+            self.prefetch_row(i + PREFETCH_AHEAD);
             let s = self.row_product(i, x);
             for (yc, sc) in y[B * i..B * i + B].iter_mut().zip(s) {
                 *yc += sc;
@@ -230,6 +239,7 @@ impl<const B: usize> Bsr<B> {
     pub fn mul_transpose_vec(&self, x: &[f64], y: &mut [f64]) {
         y.iter_mut().for_each(|v| *v = 0.0);
         for i in 0..self.rows {
+            self.prefetch_row(i + PREFETCH_AHEAD);
             let xi = &x[B * i..B * i + B];
             for (c, m) in self.row(i) {
                 let (m, yc) = (m.as_slice(), &mut y[B * c..B * c + B]);
@@ -314,6 +324,8 @@ impl<const B: usize> Bsr<B> {
 trait BlockRows<const B: usize> {
     fn num_rows(&self) -> usize;
     fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>));
+    /// Prefetches what visiting row `i` gathers from elsewhere (by default nothing).
+    fn prefetch_gathered(&self, _i: usize) {}
 }
 
 impl<const B: usize> BlockRows<B> for Bsr<B> {
@@ -338,6 +350,11 @@ impl<const B: usize> BlockRows<B> for SymBsr<B> {
     fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>)) {
         self.for_each_in_row(i, f);
     }
+
+    #[inline(always)]
+    fn prefetch_gathered(&self, i: usize) {
+        self.prefetch_mirrors(i);
+    }
 }
 
 /// The values of `a * other` into `out`, which holds the pattern of that product (from
@@ -352,6 +369,7 @@ fn matmul_values<const B: usize>(
 ) {
     slot.resize(other.cols.max(slot.len()), usize::MAX);
     for i in 0..a.num_rows() {
+        a.prefetch_gathered(i + PREFETCH_AHEAD);
         let r = out.ptr[i]..out.ptr[i + 1];
         for k in r.clone() {
             slot[out.col[k] as usize] = k;
@@ -388,6 +406,7 @@ fn galerkin_values<const B: usize>(
     slot.resize(p.cols.max(slot.len()), usize::MAX);
     out.clear();
     for i in 0..a.rows() {
+        a.prefetch_mirrors(i + PREFETCH_AHEAD);
         let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
         for (t, &d) in cols.iter().enumerate() {
             slot[d as usize] = t;
@@ -471,6 +490,35 @@ fn get<const B: usize>(x: &[f64], i: usize) -> BlockVector<B> {
 #[inline]
 fn set<const B: usize>(x: &mut [f64], i: usize, v: &BlockVector<B>) {
     x[B * i..B * i + B].copy_from_slice(v.as_slice());
+}
+
+/// How many rows ahead the sweeps and products prefetch the blocks they will read out of the
+/// hardware prefetcher's reach: the backward sweep's rows (a descending stream), the transposed
+/// mirror blocks a full row gathers, and the prolongator's rows. At 10^6 poses (one thread,
+/// interleaved in one process) a V-cycle 0.344-0.357 -> 0.296-0.306 s and a recomputation of the
+/// hierarchy 0.887-0.892 -> 0.807-0.821 s, with 12 or 24 rows alike; prefetching the forward
+/// sweeps' own rows as well measured slower (0.313 s). Hints only: every value is unchanged.
+const PREFETCH_AHEAD: usize = 12;
+
+/// Asks the processor to bring the cache lines of `blocks` into its caches (a no-op off x86-64).
+#[inline(always)]
+fn prefetch<const B: usize>(blocks: &[Block<B>]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        const LINE: usize = 64;
+        let start = blocks.as_ptr().cast::<i8>();
+        let bytes = std::mem::size_of_val(blocks);
+        let mut line = start.wrapping_sub(start as usize % LINE);
+        while (line as usize) < start as usize + bytes {
+            // SAFETY: a prefetch is a hint that never faults, whatever the address; `line`
+            // only ever points into (the cache lines of) `blocks`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(line) };
+            line = line.wrapping_add(LINE);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = blocks;
 }
 
 /// Settings of the hierarchy.
@@ -979,6 +1027,10 @@ fn backward_sweep<const B: usize>(
     acc: &mut [f64],
 ) {
     let mut visit = |i: usize| {
+        if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
+            l.prefetch_row(ahead);
+            prefetch(std::slice::from_ref(&dinv[ahead]));
+        }
         let mut s = [0.0; B];
         for c in 0..B {
             s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
@@ -1011,6 +1063,9 @@ fn forward_sweep_with_residual<const B: usize>(
 ) {
     debug_assert!(sweep != Sweep::Backward);
     for i in 0..a.rows() {
+        if sweep != Sweep::FromZero {
+            a.prefetch_mirrors(i + PREFETCH_AHEAD);
+        }
         let (y, s) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
         // From zero the old x_i is 0, whatever `x` holds.
         let mut d = y;
@@ -1206,6 +1261,7 @@ fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &[Block<B>]) -> f64 {
         // w = D^-1 A v and ||w||^2 in one pass (the squares summed in index order).
         let mut sq = -0.0;
         for (i, d) in dinv.iter().enumerate() {
+            a.prefetch_mirrors(i + PREFETCH_AHEAD);
             let y = d * BlockVector::<B>::from(a.row_product(i, &v));
             set::<B>(&mut w, i, &y);
             sq = y.iter().fold(sq, |s, x| s + x * x);

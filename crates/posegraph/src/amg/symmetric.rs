@@ -234,6 +234,16 @@ impl<const B: usize> SymBsr<B> {
         }
     }
 
+    /// Prefetches the mirror blocks that row `i` reads transposed (nothing past the last row).
+    #[inline(always)]
+    pub(super) fn prefetch_mirrors(&self, i: usize) {
+        if i < self.rows() {
+            for &k in &self.mirror[self.upper.ptr[i]..self.upper.ptr[i + 1]] {
+                super::prefetch(std::slice::from_ref(&self.lower.val[k as usize]));
+            }
+        }
+    }
+
     /// The columns of row `i`, in order.
     pub(super) fn row_columns(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
         let (l, u) = (
@@ -276,6 +286,7 @@ impl<const B: usize> SymBsr<B> {
     /// `y = self x`.
     pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
         for i in 0..self.rows() {
+            self.prefetch_mirrors(i + super::PREFETCH_AHEAD);
             y[B * i..B * i + B].copy_from_slice(&self.row_product(i, x));
         }
     }
@@ -284,6 +295,7 @@ impl<const B: usize> SymBsr<B> {
     pub fn mul_vec_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
         let mut xy = -0.0;
         for i in 0..self.rows() {
+            self.prefetch_mirrors(i + super::PREFETCH_AHEAD);
             let s = self.row_product(i, x);
             y[B * i..B * i + B].copy_from_slice(&s);
             for (xc, sc) in x[B * i..B * i + B].iter().zip(s) {
