@@ -509,6 +509,9 @@ fn prefetch<const B: usize>(blocks: &[Block<B>]) {
         const LINE: usize = 64;
         let start = blocks.as_ptr().cast::<i8>();
         let bytes = std::mem::size_of_val(blocks);
+        if bytes == 0 {
+            return;
+        }
         let mut line = start.wrapping_sub(start as usize % LINE);
         while (line as usize) < start as usize + bytes {
             // SAFETY: a prefetch is a hint that never faults, whatever the address; `line`
