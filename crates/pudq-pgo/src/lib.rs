@@ -160,13 +160,12 @@ pub enum PgoError {
     BadInitialEstimate(String),
 }
 
-/// One edge's endpoints and PUDQ-tangent information: what the Hessian product streams (the
-/// inverse measurements, which only the residuals read, are kept apart in `PudqPgo::z_inv`: at
-/// 10^6 poses 64 MB less per product).
+/// One edge's data: endpoints, inverse measurement and PUDQ-tangent information.
 #[derive(Clone, Debug)]
 struct EdgeData {
     i: usize,
     j: usize,
+    z_inv: Pudq,
     omega: Matrix3<f64>,
 }
 
@@ -176,8 +175,6 @@ pub struct PudqPgo {
     /// renumbered them.
     order: Option<posegraph::sparse::Renumbering>,
     edges: Vec<EdgeData>,
-    /// Per edge, the inverse of its measurement.
-    z_inv: Vec<Pudq>,
     /// Optimization-variable index of each vertex (`None` for the anchor).
     free: Vec<Option<usize>>,
     num_free: usize,
@@ -270,11 +267,9 @@ impl PudqPgo {
             .map(|e| EdgeData {
                 i: e.i,
                 j: e.j,
+                z_inv: Pudq::from_pose(&e.measurement).inverse(),
                 omega: information.pudq_information(&e.information, &e.measurement),
             })
-            .collect();
-        let z_inv = (graph.edges.iter())
-            .map(|e| Pudq::from_pose(&e.measurement).inverse())
             .collect();
         let m = edges.len();
         // Auto needs the pattern's symbolic analysis to know a factorization's cost, except from
@@ -317,7 +312,6 @@ impl PudqPgo {
         Ok(PudqPgo {
             order: None,
             edges,
-            z_inv,
             num_free: n - 1,
             free,
             preconditioner,
@@ -341,8 +335,9 @@ impl PudqPgo {
 
     /// The tangent residuals `e_ij = Log_1(z_ij^-1 (+) x_i^-1 (+) x_j)` (eq. 11) at `x`.
     pub fn residuals(&self, x: &[Pudq]) -> Vec<Vector3<f64>> {
-        (self.edges.iter().zip(&self.z_inv))
-            .map(|(e, z_inv)| z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log())
+        self.edges
+            .iter()
+            .map(|e| e.z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log())
             .collect()
     }
 
@@ -354,18 +349,14 @@ impl PudqPgo {
     /// Residual and the tangent-basis Jacobians `(A_ij E_i, B_ij E_j)` of one edge (App. H by the
     /// chain rule): with `a = z^-1 (+) x_i^-1`, `r = Q_L(a) x_j = Q_L(z^-1) Q_R(x_j) D x_i`,
     /// `D = diag(1, -1, -1, -1)` (the inverse), and `d e / d r` = [`Pudq::log_jacobian`].
-    fn edge_linearization(
-        e: &EdgeData,
-        z_inv: &Pudq,
-        x: &[Pudq],
-    ) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    fn edge_linearization(e: &EdgeData, x: &[Pudq]) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
         let (xi, xj) = (&x[e.i], &x[e.j]);
-        let a = z_inv.compose(&xi.inverse());
+        let a = e.z_inv.compose(&xi.inverse());
         let r = a.compose(xj);
         let (log, jl) = r.log_with_jacobian();
         // `D` negates columns 1-3; the products with `D` and `E_x` skip only zero terms, so these
         // are the dense products' numbers.
-        let mut dr_dxi = z_inv.q_left() * xj.q_right();
+        let mut dr_dxi = e.z_inv.q_left() * xj.q_right();
         for c in 1..4 {
             dr_dxi.column_mut(c).neg_mut();
         }
@@ -389,9 +380,8 @@ impl PudqPgo {
         let pairs: Vec<(usize, usize)> = self.edges.iter().map(|e| (e.i, e.j)).collect();
         let order = posegraph::sparse::Renumbering::bandwidth(&self.free, &pairs);
         self.free = order.free.clone();
-        let edge_order = order.edge_order(&pairs);
-        self.edges = (edge_order.iter())
-            .map(|&k| {
+        self.edges = (order.edge_order(&pairs).into_iter())
+            .map(|k| {
                 let e = &self.edges[k];
                 EdgeData {
                     i: order.at[e.i],
@@ -400,7 +390,6 @@ impl PudqPgo {
                 }
             })
             .collect();
-        self.z_inv = edge_order.iter().map(|&k| self.z_inv[k]).collect();
         self.order = Some(order);
         self
     }
@@ -439,8 +428,8 @@ impl PudqPgo {
         lin.jac_i.resize(m, Matrix3::zeros());
         lin.jac_j.resize(m, Matrix3::zeros());
         let mut f = rtr::CompensatedSum::default();
-        for (k, (e, z_inv)) in self.edges.iter().zip(&self.z_inv).enumerate() {
-            let (r, ja, jb) = Self::edge_linearization(e, z_inv, x);
+        for (k, e) in self.edges.iter().enumerate() {
+            let (r, ja, jb) = Self::edge_linearization(e, x);
             let w = e.omega * r;
             f.add(0.5 * r.dot(&w));
             // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
@@ -489,9 +478,10 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn cost(&mut self, x: &Vec<Pudq>) -> f64 {
-        (self.edges.iter().zip(&self.z_inv))
-            .map(|(e, z_inv)| {
-                let r = z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log();
+        self.edges
+            .iter()
+            .map(|e| {
+                let r = e.z_inv.compose(&x[e.i].inverse()).compose(&x[e.j]).log();
                 0.5 * r.dot(&(e.omega * r))
             })
             .sum::<rtr::CompensatedSum>()
