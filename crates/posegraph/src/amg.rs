@@ -1065,11 +1065,13 @@ fn forward_sweep_with_residual<const B: usize>(
     sweep: Sweep,
 ) {
     debug_assert!(sweep != Sweep::Backward);
+    // From zero the blocks right of the diagonal multiply zeros: neither read nor prefetched.
+    let upper = sweep != Sweep::FromZero;
     for i in 0..a.rows() {
-        if sweep != Sweep::FromZero {
+        if upper {
             a.prefetch_mirrors(i + PREFETCH_AHEAD);
         }
-        let (y, s) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
+        let (y, s) = relax_row(a, dinv, b, x, i, upper);
         // From zero the old x_i is 0, whatever `x` holds.
         let mut d = y;
         if sweep == Sweep::Forward {
