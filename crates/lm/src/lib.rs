@@ -26,7 +26,7 @@
 //! Gauss-Newton is `lambda = 0` with every step taken.
 #![warn(missing_docs)]
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix3, Vector3};
 use posegraph::amg::{Amg, AmgSettings, CgError, EdgeSlots, SymBsr, pcg};
 use posegraph::sparse::{BlockPattern, BlockPatternBuilder, BlockValues, SpdFactor};
 use posegraph::{GraphError, PoseGraph};
@@ -169,6 +169,11 @@ pub struct LmResult {
 /// SE(2) right Jacobian `J_r(xi)` in `(rho_x, rho_y, theta)` order (Sola et al., "A micro Lie theory",
 /// eq. 163), with series near `theta = 0`.
 pub fn right_jacobian(xi: &Vector3<f64>) -> Matrix3<f64> {
+    right_jacobian_with(xi, xi[2].sin_cos())
+}
+
+/// [`right_jacobian`] given `(sin, cos)` of `xi[2]` (from [`Pose2::log_with_sin_cos`]).
+fn right_jacobian_with(xi: &Vector3<f64>, (s, co): (f64, f64)) -> Matrix3<f64> {
     let (px, py, th) = (xi[0], xi[1], xi[2]);
     let (a, b, c, d) = if th.abs() < 1e-5 {
         // sin/th, (1 - cos)/th, (th - sin)/th^2, (1 - cos)/th^2.
@@ -179,7 +184,6 @@ pub fn right_jacobian(xi: &Vector3<f64>) -> Matrix3<f64> {
             0.5 - th * th / 24.0,
         )
     } else {
-        let (s, co) = th.sin_cos();
         (
             s / th,
             (1.0 - co) / th,
@@ -202,14 +206,44 @@ pub fn edge_jacobians(
     xi: &Pose2,
     xj: &Pose2,
 ) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
-    let tij = xi.between(xj);
-    let e = z.inverse().compose(&tij).log();
-    let jr_inv = right_jacobian(&e)
+    let z_inv = z.inverse();
+    edge_jacobians_with(&z_inv, &z_inv.rotation(), xi, &xi.rotation(), xj)
+}
+
+/// [`edge_jacobians`] given `z^-1` and the rotation matrices of `z^-1` and `x_i`, which the
+/// linearization computes once per edge and once per pose: two sine-cosine pairs per edge instead
+/// of seven (at 10^6 poses the linearization was 5.0 s of LM-SE2's 44 s solve). The same
+/// operations in the same order, so bit for bit the same result (a test checks it).
+fn edge_jacobians_with(
+    z_inv: &Pose2,
+    z_inv_rot: &Matrix2<f64>,
+    xi: &Pose2,
+    xi_rot: &Matrix2<f64>,
+    xj: &Pose2,
+) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let tij = xi.between_with(xi_rot, xj);
+    let (e, sin_cos) = z_inv.compose_with(z_inv_rot, &tij).log_with_sin_cos();
+    let jr_inv = right_jacobian_with(&e, sin_cos)
         .try_inverse()
         .unwrap_or_else(Matrix3::identity);
     let jb = jr_inv;
-    let ja = -jr_inv * adjoint(&tij.inverse());
+    let ja = -jr_inv * adjoint_of_inverse(&tij);
     (e, ja, jb)
+}
+
+/// `Ad(t^-1)` with one sine-cosine pair: the inverse's heading is `-theta`, whose sine is exactly
+/// `-sin(theta)` and cosine `cos(theta)` (libm's sine is odd and its cosine even), unless the
+/// heading wraps (`theta = pi`), where the inverse's own are taken. Bit for bit
+/// `adjoint(&t.inverse())`.
+fn adjoint_of_inverse(t: &Pose2) -> Matrix3<f64> {
+    let (s, c) = t.theta.sin_cos();
+    let inv = t.inverse_with(&Matrix2::new(c, -s, s, c));
+    let (s, c) = if inv.theta == -t.theta {
+        (-s, c)
+    } else {
+        inv.theta.sin_cos()
+    };
+    Matrix3::new(c, -s, inv.y, s, c, -inv.x, 0.0, 0.0, 1.0)
 }
 
 /// The se(2) information an edge is weighted with.
@@ -307,12 +341,14 @@ pub const AMG_DAMPING_DECREASE: f64 = 0.1;
 /// iterates from zero are descent steps).
 pub const AMG_MAX_CG: usize = 500;
 
-/// One measurement of the problem: endpoints in the problem's vertex order, the measurement and
-/// its se(2) weight.
+/// One measurement of the problem: endpoints in the problem's vertex order, the measurement's
+/// inverse with its rotation matrix (for [`edge_jacobians_with`]), and its se(2) weight.
+#[derive(Clone)]
 struct LmEdge {
     i: usize,
     j: usize,
-    z: Pose2,
+    z_inv: Pose2,
+    z_inv_rot: Matrix2<f64>,
     omega: Matrix3<f64>,
 }
 
@@ -350,10 +386,12 @@ fn lm_edges(graph: &PoseGraph, weights: Weights) -> Result<Vec<LmEdge>, GraphErr
         .edges
         .iter()
         .map(|e| {
+            let z_inv = e.measurement.inverse();
             Ok(LmEdge {
                 i: e.i,
                 j: e.j,
-                z: e.measurement,
+                z_inv,
+                z_inv_rot: z_inv.rotation(),
                 omega: edge_weight(&e.information, &e.measurement, weights)?,
             })
         })
@@ -364,7 +402,7 @@ fn edges_cost(edges: &[LmEdge], x: &[Pose2]) -> f64 {
     edges
         .iter()
         .map(|e| {
-            let r = e.z.inverse().compose(&x[e.i].between(&x[e.j])).log();
+            let r = e.z_inv.compose(&x[e.i].between(&x[e.j])).log();
             0.5 * r.dot(&(e.omega * r))
         })
         .sum::<rtr::CompensatedSum>()
@@ -615,8 +653,7 @@ fn normal_equations(
             LmEdge {
                 i: order.at[e.i],
                 j: order.at[e.j],
-                z: e.z,
-                omega: e.omega,
+                ..e.clone()
             }
         })
         .collect();
@@ -678,40 +715,50 @@ pub fn solve(
     let mut stop = None;
     // Linearize at x: H's off-diagonal blocks (in `normal`) and diagonal blocks, g, cost; returns
     // (cost, |g|).
-    let linearize = |x: &[Pose2], normal: &mut Normal, g: &mut [f64], diag: &mut [Matrix3<f64>]| {
-        normal.clear();
-        g.iter_mut().for_each(|v| *v = 0.0);
-        diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
-        let mut f = rtr::CompensatedSum::default();
-        for (k, e) in problem.edges.iter().enumerate() {
-            let o = &e.omega;
-            let (r, ja, jb) = edge_jacobians(&e.z, &x[e.i], &x[e.j]);
-            let w = o * r;
-            f.add(0.5 * r.dot(&w));
-            let (fi, fj) = (problem.row[e.i], problem.row[e.j]);
-            if let Some(a) = fi {
-                let gi = ja.transpose() * w;
-                g[3 * a..3 * a + 3]
-                    .iter_mut()
-                    .zip(gi.iter())
-                    .for_each(|(s, v)| *s += v);
-                diag[a] += ja.transpose() * o * ja;
+    // Each pose's rotation matrix, computed once per linearization (a pose is in ~4 edges).
+    let mut rotations = vec![Matrix2::zeros(); n];
+    let mut linearize =
+        |x: &[Pose2], normal: &mut Normal, g: &mut [f64], diag: &mut [Matrix3<f64>]| {
+            normal.clear();
+            g.iter_mut().for_each(|v| *v = 0.0);
+            diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
+            for (r, p) in rotations.iter_mut().zip(x) {
+                *r = p.rotation();
             }
-            if let Some(b) = fj {
-                let gj = jb.transpose() * w;
-                g[3 * b..3 * b + 3]
-                    .iter_mut()
-                    .zip(gj.iter())
-                    .for_each(|(s, v)| *s += v);
-                diag[b] += jb.transpose() * o * jb;
+            let mut f = rtr::CompensatedSum::default();
+            for (k, e) in problem.edges.iter().enumerate() {
+                let o = &e.omega;
+                let (r, ja, jb) =
+                    edge_jacobians_with(&e.z_inv, &e.z_inv_rot, &x[e.i], &rotations[e.i], &x[e.j]);
+                let w = o * r;
+                f.add(0.5 * r.dot(&w));
+                let (fi, fj) = (problem.row[e.i], problem.row[e.j]);
+                // `J_a^T Omega`, shared by the diagonal block and the edge's block (the products
+                // associate left to right as before).
+                let jat_o = ja.transpose() * o;
+                if let Some(a) = fi {
+                    let gi = ja.transpose() * w;
+                    g[3 * a..3 * a + 3]
+                        .iter_mut()
+                        .zip(gi.iter())
+                        .for_each(|(s, v)| *s += v);
+                    diag[a] += jat_o * ja;
+                }
+                if let Some(b) = fj {
+                    let gj = jb.transpose() * w;
+                    g[3 * b..3 * b + 3]
+                        .iter_mut()
+                        .zip(gj.iter())
+                        .for_each(|(s, v)| *s += v);
+                    diag[b] += jb.transpose() * o * jb;
+                }
+                if fi.is_some() && fj.is_some() {
+                    normal.add_edge(k, &(jat_o * jb));
+                }
             }
-            if fi.is_some() && fj.is_some() {
-                normal.add_edge(k, &(ja.transpose() * o * jb));
-            }
-        }
-        let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
-        (f.value(), gn)
-    };
+            let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+            (f.value(), gn)
+        };
     let t = Instant::now();
     let (mut f, mut gnorm) = linearize(&x, &mut normal, &mut g, &mut diag);
     prof.linearize += t.elapsed().as_secs_f64();

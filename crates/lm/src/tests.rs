@@ -54,6 +54,60 @@ fn jacobians_match_central_differences() {
 }
 
 #[test]
+fn edge_jacobians_are_bit_for_bit_the_pose_methods_composition() {
+    // The linearization's shared rotations and sine-cosine pairs must not change a bit: the
+    // reference is the plain composition of the Pose2 methods, including headings at +-pi (where
+    // the inverse's heading wraps), zero, and residual angles on both sides of the series
+    // thresholds.
+    let reference = |z: &Pose2, xi: &Pose2, xj: &Pose2| {
+        let tij = xi.between(xj);
+        let e = z.inverse().compose(&tij).log();
+        let jr_inv = right_jacobian(&e)
+            .try_inverse()
+            .unwrap_or_else(Matrix3::identity);
+        (e, -jr_inv * adjoint(&tij.inverse()), jr_inv)
+    };
+    let pi = std::f64::consts::PI;
+    let mut rng = StdRng::seed_from_u64(11);
+    let special = [0.0, -0.0, pi, -pi, 0.5 * pi, 1e-6, -3e-5, 2e-4];
+    for k in 0..4000 {
+        let mut angle = || {
+            if k % 4 == 0 {
+                special[rng.random_range(0..special.len())]
+            } else {
+                rng.random_range(-pi..pi)
+            }
+        };
+        let (a, b, c) = (angle(), angle(), angle());
+        let xi = Pose2::new(rng.random_range(-9.0..9.0), rng.random_range(-9.0..9.0), a);
+        let xj = Pose2::new(rng.random_range(-9.0..9.0), rng.random_range(-9.0..9.0), b);
+        // Measurements at the relative pose up to a residual of heading c (or none).
+        let z = xi.between(&xj).compose(&Pose2::new(0.01, -0.02, c));
+        let zs = [z, xi.between(&xj), Pose2::new(z.x, z.y, a)];
+        for z in zs {
+            let (e, ja, jb) = edge_jacobians(&z, &xi, &xj);
+            let (e0, ja0, jb0) = reference(&z, &xi, &xj);
+            let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(e.as_slice()),
+                bits(e0.as_slice()),
+                "{z:?} {xi:?} {xj:?}"
+            );
+            assert_eq!(
+                bits(ja.as_slice()),
+                bits(ja0.as_slice()),
+                "{z:?} {xi:?} {xj:?}"
+            );
+            assert_eq!(
+                bits(jb.as_slice()),
+                bits(jb0.as_slice()),
+                "{z:?} {xi:?} {xj:?}"
+            );
+        }
+    }
+}
+
+#[test]
 fn rigid_motions_of_the_map_are_in_the_kernel_of_every_edge_jacobian() {
     // The multigrid's near-null space: moving every pose by one Exp(xi) on the left leaves each
     // residual unchanged, and in right-perturbation coordinates that motion is Ad(x_v^-1) xi.

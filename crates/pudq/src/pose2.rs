@@ -56,40 +56,68 @@ impl Pose2 {
     /// `self * other` in SE(2), heading wrapped to `(-pi, pi]`.
     #[inline]
     pub fn compose(&self, other: &Pose2) -> Pose2 {
-        let t = self.translation() + self.rotation() * other.translation();
+        self.compose_with(&self.rotation(), other)
+    }
+
+    /// [`Pose2::compose`] given `self`'s rotation matrix `rot` (bit for bit the same result when
+    /// `rot` is [`Pose2::rotation`]'s): for loops that reuse one pose's rotation.
+    #[inline]
+    pub fn compose_with(&self, rot: &Matrix2<f64>, other: &Pose2) -> Pose2 {
+        let t = self.translation() + rot * other.translation();
         Pose2::new(t[0], t[1], wrap_angle(self.theta + other.theta))
     }
 
     /// The inverse pose.
     #[inline]
     pub fn inverse(&self) -> Pose2 {
-        let t = -(self.rotation().transpose() * self.translation());
+        self.inverse_with(&self.rotation())
+    }
+
+    /// [`Pose2::inverse`] given `self`'s rotation matrix (as [`Pose2::compose_with`]).
+    #[inline]
+    pub fn inverse_with(&self, rot: &Matrix2<f64>) -> Pose2 {
+        let t = -(rot.transpose() * self.translation());
         Pose2::new(t[0], t[1], wrap_angle(-self.theta))
     }
 
     /// `self^-1 * other`: `other` seen from `self`.
     #[inline]
     pub fn between(&self, other: &Pose2) -> Pose2 {
-        let t = self.rotation().transpose() * (other.translation() - self.translation());
+        self.between_with(&self.rotation(), other)
+    }
+
+    /// [`Pose2::between`] given `self`'s rotation matrix (as [`Pose2::compose_with`]).
+    #[inline]
+    pub fn between_with(&self, rot: &Matrix2<f64>, other: &Pose2) -> Pose2 {
+        let t = rot.transpose() * (other.translation() - self.translation());
         Pose2::new(t[0], t[1], wrap_angle(other.theta - self.theta))
     }
 
     /// SE(2) logarithm `(rho_x, rho_y, theta)`, with `theta` wrapped to `(-pi, pi]`.
     #[inline]
     pub fn log(&self) -> Vector3<f64> {
+        self.log_with_sin_cos().0
+    }
+
+    /// [`Pose2::log`] and the sine and cosine of its angle `theta` (which the log computes unless
+    /// `|theta|` is below its series' threshold), for Jacobians of the same angle.
+    #[inline]
+    pub fn log_with_sin_cos(&self) -> (Vector3<f64>, (f64, f64)) {
         let th = wrap_angle(self.theta);
+        let (s, c) = th.sin_cos();
         // V(theta)^-1 t with V = [[a, -b], [b, a]], a = sin(th)/th, b = (1 - cos th)/th.
-        let (a, b) = v_coefficients(th);
+        let (a, b) = v_coefficients(th, s, c);
         let det = a * a + b * b;
         let vinv = Matrix2::new(a, b, -b, a) / det;
         let rho = vinv * self.translation();
-        Vector3::new(rho[0], rho[1], th)
+        (Vector3::new(rho[0], rho[1], th), (s, c))
     }
 
     /// SE(2) exponential of `(rho_x, rho_y, theta)`.
     #[inline]
     pub fn exp(v: &Vector3<f64>) -> Pose2 {
-        let (a, b) = v_coefficients(v[2]);
+        let (s, c) = v[2].sin_cos();
+        let (a, b) = v_coefficients(v[2], s, c);
         let t = Matrix2::new(a, -b, b, a) * Vector2::new(v[0], v[1]);
         Pose2::new(t[0], t[1], wrap_angle(v[2]))
     }
@@ -101,12 +129,12 @@ impl Pose2 {
     }
 }
 
-/// `(sin th / th, (1 - cos th) / th)`, series near 0.
-fn v_coefficients(th: f64) -> (f64, f64) {
+/// `(sin th / th, (1 - cos th) / th)` from `s = sin th`, `c = cos th`; the series near 0.
+fn v_coefficients(th: f64, s: f64, c: f64) -> (f64, f64) {
     if th.abs() < 1e-4 {
         let t2 = th * th;
         (1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0)
     } else {
-        (th.sin() / th, (1.0 - th.cos()) / th)
+        (s / th, (1.0 - c) / th)
     }
 }
