@@ -1452,7 +1452,11 @@ mod tests {
         let xy = s.mul_vec_dot(&x, &mut y);
         let yd = dense_sym(&s) * nalgebra::DVector::from_vec(x.clone());
         assert!(y.iter().zip(yd.iter()).all(|(p, q)| (p - q).abs() < 1e-12));
-        assert!((xy - yd.dot(&nalgebra::DVector::from_vec(x))).abs() < 1e-10);
+        assert!((xy - yd.dot(&nalgebra::DVector::from_vec(x.clone()))).abs() < 1e-10);
+        // The one-pass product, into a vector holding garbage (it writes every row).
+        let mut y1 = vec![f64::NAN; 48];
+        s.mul_vec_symmetric(&x, &mut y1);
+        assert!(y1.iter().zip(yd.iter()).all(|(p, q)| (p - q).abs() < 1e-12));
     }
 
     #[test]

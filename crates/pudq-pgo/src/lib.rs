@@ -547,6 +547,17 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
+        // A multigrid hierarchy computed at this point holds this Gauss-Newton matrix assembled
+        // (its finest level): one pass over its stored blocks reads 216 MB at 10^6 poses, where
+        // the matrix-free product reads every edge's Jacobians and weight, 430 MB.
+        if let (Preconditioner::Amg, Some(h), true, false) = (
+            self.preconditioner,
+            &self.amg,
+            self.factor_current,
+            self.displaced,
+        ) {
+            return h.matrix().mul_vec_symmetric(v, out);
+        }
         // Riemannian Gauss-Newton operator (eqs. 119-121), matrix-free.
         out.iter_mut().for_each(|o| *o = 0.0);
         for (k, e) in self.edges.iter().enumerate() {

@@ -407,6 +407,7 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
         let rigid_y = p.lin.rigid.clone();
         let fx = p.linearize(&x, &mut gx);
         p.hess_vec(&v, &mut hx);
+        let jacobians_x = (p.lin.jac_i.clone(), p.lin.jac_j.clone());
         assert_eq!(fx.to_bits(), p.cost(&x).to_bits());
         assert_eq!(fy.to_bits(), p.cost(&y).to_bits());
         for accept in [false, true] {
@@ -422,11 +423,20 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
                 assert!(!p.factor_current);
             } else {
                 p.step_rejected(&x);
-                p.hess_vec(&v, &mut h);
-                assert_eq!(
-                    h, hx,
+                assert!(
+                    (p.lin.jac_i.clone(), p.lin.jac_j.clone()) == jacobians_x,
                     "a rejected trial left another model than the current point's"
                 );
+                // With the multigrid the rejection computes x's hierarchy, whose finest matrix
+                // then gives the products: the same matrix, summed in another order.
+                p.hess_vec(&v, &mut h);
+                let scale = hx.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (a, b) in h.iter().zip(&hx) {
+                    assert!((a - b).abs() <= 1e-13 * scale, "{a} vs {b}");
+                }
+                if pre == Preconditioner::Cholesky {
+                    assert_eq!(h, hx);
+                }
             }
         }
     }

@@ -291,6 +291,26 @@ impl<const B: usize> SymBsr<B> {
         }
     }
 
+    /// `y = self x` in one pass over the stored blocks: row `i` takes its diagonal block and its
+    /// strict lower ones (`A_ij x_j`), and each of those also adds its mirror's term `A_ij^T x_i`
+    /// to the earlier row `j`. The matrix is read once, where [`SymBsr::mul_vec`] also gathers
+    /// the mirrors (at 10^6 poses 216 against 360 MB per product); the sums are in another order.
+    pub fn mul_vec_symmetric(&self, x: &[f64], y: &mut [f64]) {
+        let l = &self.lower;
+        for i in 0..self.rows() {
+            let xi: [f64; B] = std::array::from_fn(|c| x[B * i + c]);
+            let mut s = [0.0; B];
+            super::mul_add(&mut s, &self.diag[i], &xi, 1.0);
+            for k in l.ptr[i]..l.ptr[i + 1] {
+                let j = l.col[k] as usize;
+                super::mul_add(&mut s, &l.val[k], &x[B * j..B * j + B], 1.0);
+                super::mul_add_transpose(&mut y[B * j..B * j + B], &l.val[k], &xi, 1.0);
+            }
+            // Rows after `i` add their mirrors' terms to it later.
+            y[B * i..B * i + B].copy_from_slice(&s);
+        }
+    }
+
     /// `y = self x`, returning `x . y` (summed in index order, as a separate dot product would).
     pub fn mul_vec_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
         let mut xy = -0.0;
