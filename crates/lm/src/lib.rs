@@ -231,13 +231,18 @@ fn edge_jacobians_with(
     (e, ja, jb)
 }
 
+/// The rotation matrix of `(sin, cos)` as [`Pose2::rotation`] builds it.
+fn rotation((s, c): (f64, f64)) -> Matrix2<f64> {
+    Matrix2::new(c, -s, s, c)
+}
+
 /// `Ad(t^-1)` with one sine-cosine pair: the inverse's heading is `-theta`, whose sine is exactly
 /// `-sin(theta)` and cosine `cos(theta)` (libm's sine is odd and its cosine even), unless the
 /// heading wraps (`theta = pi`), where the inverse's own are taken. Bit for bit
 /// `adjoint(&t.inverse())`.
 fn adjoint_of_inverse(t: &Pose2) -> Matrix3<f64> {
     let (s, c) = t.theta.sin_cos();
-    let inv = t.inverse_with(&Matrix2::new(c, -s, s, c));
+    let inv = t.inverse_with(&rotation((s, c)));
     let (s, c) = if inv.theta == -t.theta {
         (-s, c)
     } else {
@@ -342,13 +347,14 @@ pub const AMG_DAMPING_DECREASE: f64 = 0.1;
 pub const AMG_MAX_CG: usize = 500;
 
 /// One measurement of the problem: endpoints in the problem's vertex order, the measurement's
-/// inverse with its rotation matrix (for [`edge_jacobians_with`]), and its se(2) weight.
+/// inverse with its heading's sine and cosine (for [`edge_jacobians_with`]), and its se(2) weight.
 #[derive(Clone)]
 struct LmEdge {
     i: usize,
     j: usize,
     z_inv: Pose2,
-    z_inv_rot: Matrix2<f64>,
+    /// `(sin, cos)` of `z_inv`'s heading.
+    z_inv_sin_cos: (f64, f64),
     omega: Matrix3<f64>,
 }
 
@@ -391,7 +397,7 @@ fn lm_edges(graph: &PoseGraph, weights: Weights) -> Result<Vec<LmEdge>, GraphErr
                 i: e.i,
                 j: e.j,
                 z_inv,
-                z_inv_rot: z_inv.rotation(),
+                z_inv_sin_cos: z_inv.theta.sin_cos(),
                 omega: edge_weight(&e.information, &e.measurement, weights)?,
             })
         })
@@ -715,21 +721,26 @@ pub fn solve(
     let mut stop = None;
     // Linearize at x: H's off-diagonal blocks (in `normal`) and diagonal blocks, g, cost; returns
     // (cost, |g|).
-    // Each pose's rotation matrix, computed once per linearization (a pose is in ~4 edges).
-    let mut rotations = vec![Matrix2::zeros(); n];
+    // Each pose's heading's sine and cosine, once per linearization (a pose is in ~4 edges).
+    let mut sin_cos = vec![(0.0, 0.0); n];
     let mut linearize =
         |x: &[Pose2], normal: &mut Normal, g: &mut [f64], diag: &mut [Matrix3<f64>]| {
             normal.clear();
             g.iter_mut().for_each(|v| *v = 0.0);
             diag.iter_mut().for_each(|d| *d = Matrix3::zeros());
-            for (r, p) in rotations.iter_mut().zip(x) {
-                *r = p.rotation();
+            for (r, p) in sin_cos.iter_mut().zip(x) {
+                *r = p.theta.sin_cos();
             }
             let mut f = rtr::CompensatedSum::default();
             for (k, e) in problem.edges.iter().enumerate() {
                 let o = &e.omega;
-                let (r, ja, jb) =
-                    edge_jacobians_with(&e.z_inv, &e.z_inv_rot, &x[e.i], &rotations[e.i], &x[e.j]);
+                let (r, ja, jb) = edge_jacobians_with(
+                    &e.z_inv,
+                    &rotation(e.z_inv_sin_cos),
+                    &x[e.i],
+                    &rotation(sin_cos[e.i]),
+                    &x[e.j],
+                );
                 let w = o * r;
                 f.add(0.5 * r.dot(&w));
                 let (fi, fj) = (problem.row[e.i], problem.row[e.j]);
