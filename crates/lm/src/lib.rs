@@ -569,11 +569,13 @@ impl Normal {
                 };
                 let t = Instant::now();
                 let b: Vec<f64> = g.iter().map(|v| -v).collect();
+                let mut r = vec![0.0; b.len()];
                 let result = pcg(
                     h.matrix(),
                     |r, z| h.vcycle(r, z),
                     &b,
                     delta,
+                    &mut r,
                     eta,
                     AMG_MAX_CG,
                 );
@@ -585,10 +587,11 @@ impl Normal {
                         return Step::Indefinite;
                     }
                 };
-                // The step is inexact: -g.d - 1/2 d.H d with d.H d = d.A d - lambda d.D d.
-                let mut ad = vec![0.0; delta.len()];
-                h.matrix().mul_vec(delta, &mut ad);
-                let dad: f64 = ad.iter().zip(delta.iter()).map(|(p, q)| p * q).sum();
+                // The step is inexact: -g.d - 1/2 d.H d with d.H d = d.A d - lambda d.D d, and
+                // A d = b - r by CG's recurred residual (no product with A: 40 ms at 10^6).
+                let dad: f64 = (b.iter().zip(&r).zip(delta.iter()))
+                    .map(|((b, r), d)| (b - r) * d)
+                    .sum();
                 m.hierarchy = Some(h);
                 lap(t, &mut prof.solve);
                 Step::Ok {

@@ -832,12 +832,15 @@ impl std::error::Error for CgError {}
 
 /// Preconditioned conjugate gradients on the SPD system `a x = b` from `x = 0`, until
 /// `||b - a x|| <= rel_tol ||b||`; returns the iterations. Every iterate decreases
-/// `1/2 x^T a x - b^T x`, so on [`CgError::NotConverged`] `x` is still a descent step.
+/// `1/2 x^T a x - b^T x`, so on [`CgError::NotConverged`] `x` is still a descent step. On return
+/// `r` (of `b`'s length) holds the recurred residual `b - a x` of the last iterate, so that
+/// `x^T a x = x^T (b - r)` needs no product with `a`.
 pub fn pcg<const B: usize>(
     a: &SymBsr<B>,
     precondition: impl Fn(&[f64], &mut [f64]),
     b: &[f64],
     x: &mut [f64],
+    r: &mut [f64],
     rel_tol: f64,
     max_iter: usize,
 ) -> Result<usize, CgError> {
@@ -845,13 +848,14 @@ pub fn pcg<const B: usize>(
     let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
     x.iter_mut().for_each(|v| *v = 0.0);
     let target = rel_tol * dot(b, b).sqrt();
-    let (mut r, mut z, mut q) = (b.to_vec(), vec![0.0; n], vec![0.0; n]);
-    if dot(&r, &r).sqrt() <= target {
+    r.copy_from_slice(b);
+    let (mut z, mut q) = (vec![0.0; n], vec![0.0; n]);
+    if dot(r, r).sqrt() <= target {
         return Ok(0);
     }
-    precondition(&r, &mut z);
+    precondition(r, &mut z);
     let mut p = z.clone();
-    let mut rz = dot(&r, &z);
+    let mut rz = dot(r, &z);
     for k in 1..=max_iter {
         // `q = A p` and `p . q` in one pass, then `x`, `r` and `r . r` in another (the sums in
         // the order of separate loops).
@@ -869,8 +873,8 @@ pub fn pcg<const B: usize>(
         if f64::sqrt(rr) <= target {
             return Ok(k);
         }
-        precondition(&r, &mut z);
-        let rz_new = dot(&r, &z);
+        precondition(r, &mut z);
+        let rz_new = dot(r, &z);
         let beta = rz_new / rz;
         p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
         rz = rz_new;
@@ -1752,8 +1756,8 @@ mod tests {
         // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
         let mut jacobi = Vec::new();
         inverse_diagonal(&a, &mut jacobi).unwrap();
-        let mut x = vec![0.0; n];
-        let with_amg = pcg(&a, |r, z| amg.vcycle(r, z), &b1, &mut x, 1e-8, 2000).unwrap();
+        let (mut x, mut r) = (vec![0.0; n], vec![f64::NAN; n]);
+        let with_amg = pcg(&a, |r, z| amg.vcycle(r, z), &b1, &mut x, &mut r, 1e-8, 2000).unwrap();
         let mut ax = vec![0.0; n];
         a.mul_vec(&x, &mut ax);
         let res = ax
@@ -1763,6 +1767,15 @@ mod tests {
             .sum::<f64>()
             .sqrt();
         assert!(res <= 1e-8 * dot(&b1, &b1).sqrt() * (1.0 + 1e-6));
+        // The recurred residual is the true one up to rounding.
+        let norm_b = dot(&b1, &b1).sqrt();
+        for ((ri, bi), axi) in r.iter().zip(&b1).zip(&ax) {
+            assert!(
+                (ri - (bi - axi)).abs() <= 1e-12 * norm_b,
+                "{ri} vs {}",
+                bi - axi
+            );
+        }
         let with_jacobi = pcg(
             &a,
             |r, z| {
@@ -1772,11 +1785,23 @@ mod tests {
             },
             &b1,
             &mut x,
+            &mut r,
             1e-8,
             2000,
         )
         .unwrap();
-        assert!(pcg(&a, |r, z| z.copy_from_slice(r), &b1, &mut x, 1e-8, 3).is_err());
+        assert!(
+            pcg(
+                &a,
+                |r, z| z.copy_from_slice(r),
+                &b1,
+                &mut x,
+                &mut r,
+                1e-8,
+                3
+            )
+            .is_err()
+        );
         assert!(
             with_amg <= 30 && 4 * with_amg < with_jacobi,
             "{with_amg} vs {with_jacobi}"

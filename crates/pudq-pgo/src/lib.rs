@@ -547,9 +547,10 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
-        // A multigrid hierarchy computed at this point holds this Gauss-Newton matrix assembled
-        // (its finest level): one pass over its stored blocks reads 216 MB at 10^6 poses, where
-        // the matrix-free product reads every edge's Jacobians and weight, 430 MB.
+        // A multigrid hierarchy computed at this point holds this Gauss-Newton matrix (eqs.
+        // 119-121) assembled, as its finest level: one pass over its stored blocks reads 216 MB
+        // at 10^6 poses, where the matrix-free product reads every edge's Jacobians and weight,
+        // 430 MB (in one process 33.6 against 65.9 ms). A kept hierarchy is an older point's.
         if let (Preconditioner::Amg, Some(h), true, false) = (
             self.preconditioner,
             &self.amg,

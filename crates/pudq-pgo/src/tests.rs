@@ -424,7 +424,7 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
             } else {
                 p.step_rejected(&x);
                 assert!(
-                    (p.lin.jac_i.clone(), p.lin.jac_j.clone()) == jacobians_x,
+                    p.lin.jac_i == jacobians_x.0 && p.lin.jac_j == jacobians_x.1,
                     "a rejected trial left another model than the current point's"
                 );
                 // With the multigrid the rejection computes x's hierarchy, whose finest matrix

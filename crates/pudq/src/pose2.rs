@@ -99,8 +99,8 @@ impl Pose2 {
         self.log_with_sin_cos().0
     }
 
-    /// [`Pose2::log`] and the sine and cosine of its angle `theta` (which the log computes unless
-    /// `|theta|` is below its series' threshold), for Jacobians of the same angle.
+    /// [`Pose2::log`] and the sine and cosine of its angle `theta` (computed even where the log
+    /// takes its series near 0 instead), for Jacobians of the same angle.
     #[inline]
     pub fn log_with_sin_cos(&self) -> (Vector3<f64>, (f64, f64)) {
         let th = wrap_angle(self.theta);
