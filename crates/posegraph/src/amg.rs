@@ -705,6 +705,29 @@ impl<const B: usize> Amg<B> {
         self.recompute(a, null).map(drop)
     }
 
+    /// Refills the finest matrix by `fill` (as [`Amg::rebuild_in_place`]) and recomputes only its
+    /// smoother's inverse diagonal blocks, keeping the prolongators and coarse levels of the
+    /// matrix the hierarchy was computed for: for a matrix close to that one, at a small part of a
+    /// recomputation's cost. The V-cycle stays symmetric positive definite: it is
+    /// `M^-T (M + M^T - A) M^-1 + W B_c W^T`, with `M` the Gauss-Seidel splitting of the current
+    /// `A` (`M + M^T - A` its block diagonal), `W = (I - M^-T A) P` and `B_c` the coarse levels'
+    /// cycle, positive definite for any positive definite coarse matrices. Without levels (a
+    /// matrix solved densely) the dense factor is recomputed. After an error the hierarchy must
+    /// not be used.
+    pub fn refresh_finest(&mut self, fill: impl FnOnce(&mut SymBsr<B>)) -> Result<(), String> {
+        match self.levels.first_mut() {
+            Some(l) => {
+                fill(&mut l.a);
+                inverse_diagonal(&l.a, &mut l.dinv)
+            }
+            None => {
+                fill(&mut self.coarse_a);
+                self.coarse = dense_cholesky(&self.coarse_a)?;
+                Ok(())
+            }
+        }
+    }
+
     /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns
     /// the previous finest matrix.
     fn recompute(&mut self, a: SymBsr<B>, null: Vec<Block<B>>) -> Result<SymBsr<B>, String> {

@@ -200,6 +200,9 @@ pub struct PudqPgo {
     /// Whether the factor (or the multigrid hierarchy) is of the current point's Gauss-Newton
     /// matrix.
     factor_current: bool,
+    /// Whether the multigrid's finest matrix is the current point's Gauss-Newton matrix (a fresh
+    /// hierarchy, or a kept one refreshed).
+    amg_fine_current: bool,
     amg: Option<Amg<3>>,
     /// Settings of the multigrid hierarchy.
     pub amg_settings: AmgSettings,
@@ -326,6 +329,7 @@ impl PudqPgo {
             factorizations: 0,
             settled: false,
             factor_current: false,
+            amg_fine_current: false,
             amg: None,
             amg_settings: AmgSettings::default(),
             amg_slots: None,
@@ -492,6 +496,7 @@ impl rtr::Problem for PudqPgo {
         let f = self.linearize_in_place(x, grad);
         self.displaced = false;
         self.factor_current = false;
+        self.amg_fine_current = false;
         f
     }
 
@@ -504,6 +509,7 @@ impl rtr::Problem for PudqPgo {
     fn accept_trial(&mut self) {
         self.displaced = false;
         self.factor_current = false;
+        self.amg_fine_current = false;
     }
 
     fn subproblem_solved(&mut self, stop: rtr::TcgStop, inner: usize) {
@@ -547,14 +553,14 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
-        // A multigrid hierarchy computed at this point holds this Gauss-Newton matrix (eqs.
-        // 119-121) assembled, as its finest level: one pass over its stored blocks reads 216 MB
-        // at 10^6 poses, where the matrix-free product reads every edge's Jacobians and weight,
-        // 430 MB (in one process 33.6 against 65.9 ms). A kept hierarchy is an older point's.
+        // The multigrid's finest level holds this point's Gauss-Newton matrix (eqs. 119-121)
+        // assembled: one pass over its stored blocks reads 216 MB at 10^6 poses, where the
+        // matrix-free product reads every edge's Jacobians and weight, 430 MB (in one process
+        // 33.6 against 65.9 ms).
         if let (Preconditioner::Amg, Some(h), true, false) = (
             self.preconditioner,
             &self.amg,
-            self.factor_current,
+            self.amg_fine_current,
             self.displaced,
         ) {
             return h.matrix().mul_vec_symmetric(v, out);
@@ -652,18 +658,29 @@ impl PudqPgo {
     /// steps with the first point's prolongators; at 10^6 stale coarse levels on boundary steps
     /// give rho -1.5 and the radius collapses), except once the map has stopped moving: the
     /// hierarchy is kept while no pose has rotated by more than [`AMG_KEEP_MAX_ROTATION`] since its
-    /// point.
+    /// point. A kept hierarchy's finest matrix and smoother are made the current point's
+    /// ([`Amg::refresh_finest`]: 0.1 s at 10^6), so that the Hessian products are by the assembled
+    /// matrix there as well.
     fn build_amg(&mut self) {
         // |sin(half-angle change)| of each pose: the double cover's sign does not matter.
         let half = (0.5 * AMG_KEEP_MAX_ROTATION).sin();
         let unmoved = self.amg_rotations.len() == self.lin.rotations.len()
             && (self.amg_rotations.iter().zip(&self.lin.rotations))
                 .all(|(a, b)| (a[0] * b[1] - a[1] * b[0]).abs() <= half);
-        if self.amg.is_some() && unmoved {
-            return;
+        if unmoved && let (Some(mut h), Some(slots)) = (self.amg.take(), self.amg_slots.take()) {
+            let refreshed = h.refresh_finest(|a| self.fill_amg_matrix(a, &slots));
+            self.amg_slots = Some(slots);
+            if refreshed.is_ok() {
+                self.amg = Some(h);
+                self.amg_fine_current = true;
+                return;
+            }
+            // A fresh hierarchy below (its structure is made again).
+            self.amg_slots = None;
         }
         self.factorizations += 1;
         self.factor_current = true;
+        self.amg_fine_current = true;
         self.amg_rotations.clone_from(&self.lin.rotations);
         let rigid = std::mem::take(&mut self.lin.rigid);
         let built = match (self.amg.take(), self.amg_slots.take()) {

@@ -465,6 +465,32 @@ fn the_multigrid_is_kept_only_while_no_pose_has_rotated() {
         init[11].theta + 0.9 * AMG_KEEP_MAX_ROTATION,
     ));
     assert_eq!(at(&mut p, &moved), 1);
+    // The kept hierarchy's finest matrix is refreshed: the Hessian products by it are this
+    // point's (the matrix-free ones up to the summation order), and its V-cycle stays SPD.
+    let n = p.tangent_len();
+    let mut rng = StdRng::seed_from_u64(3);
+    let (v, w) = (random_tangent(n, &mut rng), random_tangent(n, &mut rng));
+    let (mut assembled, mut free) = (vec![0.0; n], vec![0.0; n]);
+    assert!(p.amg_fine_current && !p.factor_current);
+    p.hess_vec(&v, &mut assembled);
+    p.amg_fine_current = false;
+    p.hess_vec(&v, &mut free);
+    p.amg_fine_current = true;
+    let scale = free.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(scale > 0.0);
+    for (a, b) in assembled.iter().zip(&free) {
+        assert!((a - b).abs() <= 1e-13 * scale, "{a} vs {b}");
+    }
+    let (mut mv, mut mw) = (vec![0.0; n], vec![0.0; n]);
+    p.precondition(&v, &mut mv);
+    p.precondition(&w, &mut mw);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    assert!(dot(&v, &mv) > 0.0 && dot(&w, &mw) > 0.0);
+    let (s12, s21) = (dot(&w, &mv), dot(&v, &mw));
+    assert!(
+        (s12 - s21).abs() <= 1e-10 * s12.abs().max(dot(&v, &mv)),
+        "{s12} vs {s21}"
+    );
     // One pose rotated past it: a fresh hierarchy, which then judges the next points.
     moved[11] = Pudq::from_pose(&Pose2::new(
         init[11].x,
