@@ -750,20 +750,18 @@ pub fn solve(
                 // `J_a^T Omega`, shared by the diagonal block and the edge's block (the products
                 // associate left to right as before).
                 let jat_o = ja.transpose() * o;
-                if let Some(a) = fi {
-                    let gi = ja.transpose() * w;
-                    g[3 * a..3 * a + 3]
+                let add_to = |g: &mut [f64], at: usize, v: Vector3<f64>| {
+                    g[3 * at..3 * at + 3]
                         .iter_mut()
-                        .zip(gi.iter())
+                        .zip(v.iter())
                         .for_each(|(s, v)| *s += v);
+                };
+                if let Some(a) = fi {
+                    add_to(g, a, ja.transpose() * w);
                     diag[a] += jat_o * ja;
                 }
                 if let Some(b) = fj {
-                    let gj = jb.transpose() * w;
-                    g[3 * b..3 * b + 3]
-                        .iter_mut()
-                        .zip(gj.iter())
-                        .for_each(|(s, v)| *s += v);
+                    add_to(g, b, jb.transpose() * w);
                     diag[b] += jb.transpose() * o * jb;
                 }
                 if fi.is_some() && fj.is_some() {

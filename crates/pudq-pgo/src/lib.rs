@@ -667,16 +667,15 @@ impl PudqPgo {
         let unmoved = self.amg_rotations.len() == self.lin.rotations.len()
             && (self.amg_rotations.iter().zip(&self.lin.rotations))
                 .all(|(a, b)| (a[0] * b[1] - a[1] * b[0]).abs() <= half);
-        if unmoved && let (Some(mut h), Some(slots)) = (self.amg.take(), self.amg_slots.take()) {
-            let refreshed = h.refresh_finest(|a| self.fill_amg_matrix(a, &slots));
-            self.amg_slots = Some(slots);
-            if refreshed.is_ok() {
-                self.amg = Some(h);
-                self.amg_fine_current = true;
-                return;
-            }
-            // A fresh hierarchy below (its structure is made again).
-            self.amg_slots = None;
+        // A failed refresh leaves a fresh hierarchy to be made below (its structure too).
+        if unmoved
+            && let (Some(mut h), Some(slots)) = (self.amg.take(), self.amg_slots.take())
+            && h.refresh_finest(|a| self.fill_amg_matrix(a, &slots))
+                .is_ok()
+        {
+            (self.amg, self.amg_slots) = (Some(h), Some(slots));
+            self.amg_fine_current = true;
+            return;
         }
         self.factorizations += 1;
         self.factor_current = true;
