@@ -502,7 +502,7 @@ const PREFETCH_AHEAD: usize = 12;
 
 /// Asks the processor to bring the cache lines of `blocks` into its caches (a no-op off x86-64).
 #[inline(always)]
-fn prefetch<const B: usize>(blocks: &[Block<B>]) {
+fn prefetch<T>(blocks: &[T]) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
@@ -549,7 +549,7 @@ impl Default for AmgSettings {
 
 struct Level<const B: usize> {
     a: SymBsr<B>,
-    dinv: Vec<Block<B>>,
+    dinv: InverseDiagonal<B>,
     /// The prolongator; the restriction is its transpose, applied without being stored
     /// ([`Bsr::mul_transpose_vec`]).
     p: Bsr<B>,
@@ -580,7 +580,7 @@ impl<const B: usize> Level<B> {
         // A P_t contains P_t's: one block per row, in the aggregate's column).
         let (pt, dinv, w) = (&self.pt, &self.dinv, omega / self.rho);
         matmul_values(a, pt, &mut self.p, slot, |i, cols, vals| {
-            let (c0, t, d) = (pt.col[i], pt.val[i], dinv[i]);
+            let (c0, t, d) = (pt.col[i], pt.val[i], dinv.block(i));
             for (&c, v) in cols.iter().zip(vals) {
                 let m = (d * *v) * (-w);
                 *v = if c == c0 { t + m } else { m };
@@ -636,7 +636,7 @@ impl<const B: usize> Amg<B> {
             let coarse = Structure::product(r.as_ref(), ap.as_ref(), p.cols);
             let mut coarse = SymBsr::from_pattern(coarse.as_ref())
                 .map_err(|e| format!("AMG: the Galerkin product's pattern: {e}"))?;
-            let mut dinv = Vec::new();
+            let mut dinv = InverseDiagonal::default();
             inverse_diagonal(&a, &mut dinv)?;
             let rho = spectral_radius(&a, &dinv);
             let mut level = Level {
@@ -799,19 +799,32 @@ impl<const B: usize> Amg<B> {
         let work = &mut *guard;
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
-            let (b, x, r) = here[l].vectors((l == 0).then_some((b, &mut *x)));
-            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros);
-            // the next ones read whole rows, the last also returning the residual.
-            let mut sweep = Sweep::FromZero;
-            for k in 1..self.settings.sweeps {
+            let (b, x, r, u) = here[l].vectors((l == 0).then_some((b, &mut *x)));
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
+            // and leaves the rows' upper parts for a second, last sweep; a middle one reads whole
+            // rows. The last also returns the residual.
+            let sweeps = self.settings.sweeps;
+            let mut upper = Upper::Zero;
+            for k in 1..sweeps {
                 if k == 1 {
-                    lower_sweep_from_zero(&lev.a.lower, &lev.dinv, b, x);
+                    let last_next = sweeps == 2;
+                    lower_sweep_from_zero(
+                        &lev.a.lower,
+                        &lev.dinv,
+                        b,
+                        x,
+                        last_next.then_some(&mut *u),
+                    );
+                    upper = if last_next {
+                        Upper::Products(u)
+                    } else {
+                        Upper::Mirrors
+                    };
                 } else {
                     gauss_seidel(&lev.a, &lev.dinv, b, x, Sweep::Forward);
                 }
-                sweep = Sweep::Forward;
             }
-            forward_sweep_with_residual(&lev.a, &lev.dinv, b, x, r, sweep);
+            forward_sweep_with_residual(&lev.a, &lev.dinv, b, x, r, upper);
             lev.p.mul_transpose_vec(r, &mut below[0].b);
         }
         let last = work.last_mut().expect("one work set per level");
@@ -819,7 +832,7 @@ impl<const B: usize> Amg<B> {
         solve_coarsest(&mut last.x);
         for (l, lev) in self.levels.iter().enumerate().rev() {
             let (here, below) = work.split_at_mut(l + 1);
-            let (b, x, r) = here[l].vectors((l == 0).then_some((b, &mut *x)));
+            let (b, x, r, _) = here[l].vectors((l == 0).then_some((b, &mut *x)));
             lev.p.mul_vec_add(&below[0].x, x);
             // `r` is free again: the backward sweeps' accumulator.
             r.iter_mut().for_each(|v| *v = 0.0);
@@ -905,12 +918,14 @@ pub fn pcg<const B: usize>(
     Err(CgError::NotConverged(max_iter))
 }
 
-/// Vectors of one level of a V-cycle: right-hand side, iterate, residual (the finest level's
-/// right-hand side and iterate are the caller's, and left empty here).
+/// Vectors of one level of a V-cycle: right-hand side, iterate, residual and the rows' parts right
+/// of the diagonal ([`Upper::Products`]; the finest level's right-hand side and iterate are the
+/// caller's, and left empty here).
 struct Work {
     b: Vec<f64>,
     x: Vec<f64>,
     r: Vec<f64>,
+    upper: Vec<f64>,
 }
 
 impl Work {
@@ -920,29 +935,93 @@ impl Work {
             b: vec![0.0; own],
             x: vec![0.0; own],
             r: vec![0.0; n],
+            upper: vec![0.0; n],
         }
     }
 
-    /// This level's right-hand side, iterate and residual; at the finest level `caller`'s `b` and
-    /// `x`.
+    /// This level's right-hand side, iterate, residual and upper parts; at the finest level
+    /// `caller`'s `b` and `x`.
     fn vectors<'a>(
         &'a mut self,
         caller: Option<(&'a [f64], &'a mut [f64])>,
-    ) -> (&'a [f64], &'a mut [f64], &'a mut [f64]) {
+    ) -> (&'a [f64], &'a mut [f64], &'a mut [f64], &'a mut [f64]) {
         match caller {
-            Some((b, x)) => (b, x, &mut self.r),
-            None => (&self.b, &mut self.x, &mut self.r),
+            Some((b, x)) => (b, x, &mut self.r, &mut self.upper),
+            None => (&self.b, &mut self.x, &mut self.r, &mut self.upper),
         }
     }
 }
 
 /// The inverses of the diagonal blocks, into `out` (its allocation is reused).
-fn inverse_diagonal<const B: usize>(a: &SymBsr<B>, out: &mut Vec<Block<B>>) -> Result<(), String> {
-    out.clear();
+fn inverse_diagonal<const B: usize>(
+    a: &SymBsr<B>,
+    out: &mut InverseDiagonal<B>,
+) -> Result<(), String> {
+    out.packed.clear();
     for d in &a.diag {
-        out.push(spd_inverse(d).ok_or("a diagonal block is not positive definite")?);
+        out.push(&spd_inverse(d).ok_or("a diagonal block is not positive definite")?);
     }
     Ok(())
+}
+
+/// The smoother's inverse diagonal blocks, each stored by its lower triangle column by column:
+/// every sweep reads them, and at `B = 3` six values instead of nine are a third less of that
+/// traffic (at 10^6 poses 24 MB per read, four reads per V-cycle). The inverse of a symmetric block
+/// is symmetric up to rounding (nalgebra's closed form up to 3x3 bit for bit, every cofactor
+/// pair being the same products): the upper triangle is read as the lower's mirror.
+#[derive(Clone, Debug, Default)]
+struct InverseDiagonal<const B: usize> {
+    packed: Vec<f64>,
+}
+
+impl<const B: usize> InverseDiagonal<B> {
+    const LEN: usize = B * (B + 1) / 2;
+
+    /// The position of entry `(r, c)`, `r >= c`, in a block's packed lower triangle.
+    #[inline(always)]
+    const fn index(r: usize, c: usize) -> usize {
+        c * B - (c * c - c) / 2 + (r - c)
+    }
+
+    fn push(&mut self, m: &Block<B>) {
+        for c in 0..B {
+            self.packed.extend((c..B).map(|r| m[(r, c)]));
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.packed.len() / Self::LEN
+    }
+
+    #[inline(always)]
+    fn entries(&self, i: usize) -> &[f64] {
+        &self.packed[Self::LEN * i..Self::LEN * (i + 1)]
+    }
+
+    /// Block `i`, both triangles.
+    fn block(&self, i: usize) -> Block<B> {
+        let p = self.entries(i);
+        Block::<B>::from_fn(|r, c| p[Self::index(r.max(c), r.min(c))])
+    }
+
+    /// `D_i^-1 s`, column by column as [`mul_add`] into zeros.
+    #[inline(always)]
+    fn apply(&self, i: usize, s: &[f64; B]) -> [f64; B] {
+        let p = self.entries(i);
+        let mut y = [0.0; B];
+        for (c, &sc) in s.iter().enumerate() {
+            for (r, yr) in y.iter_mut().enumerate() {
+                *yr += p[Self::index(r.max(c), r.min(c))] * sc;
+            }
+        }
+        y
+    }
+
+    /// Asks for block `i`'s cache lines (see [`prefetch`]).
+    #[inline(always)]
+    fn prefetch(&self, i: usize) {
+        prefetch(self.entries(i));
+    }
 }
 
 /// The inverse of a symmetric block, `None` unless it is positive definite. Up to 3x3: Sylvester's
@@ -981,44 +1060,69 @@ enum Sweep {
     /// Forward from `x = 0`: the blocks right of the diagonal multiply zeros and are skipped (the
     /// same result, reading half the matrix). Rows are sorted by column.
     FromZero,
+    /// The reference the backward triangle sweeps are tested against.
+    #[cfg_attr(not(test), allow(dead_code))]
     Backward,
 }
 
-/// Block `i` of one Gauss-Seidel step, `D_i^-1 (b_i - sum_(j != i) A_ij x_j)`; the blocks right of
-/// the diagonal are read only when `upper` (rows are sorted by column).
+/// Where a forward sweep finds the part of each row right of the diagonal, `sum_(j > i) A_ij x_j`
+/// at the iterate it starts from.
+#[derive(Clone, Copy)]
+enum Upper<'a> {
+    /// The sweep starts from `x = 0`: the part is zero, nothing is read.
+    Zero,
+    /// Read from the mirror blocks (gathered through the transposed index).
+    Mirrors,
+    /// Given, as left by [`lower_sweep_from_zero`]: no block right of the diagonal is read.
+    Products(&'a [f64]),
+}
+
+/// Block `i` of one Gauss-Seidel step, `D_i^-1 (b_i - sum_(j != i) A_ij x_j)`, the part right of
+/// the diagonal from `upper` (rows are sorted by column).
 #[inline(always)]
 fn relax_row<const B: usize>(
     a: &SymBsr<B>,
-    dinv: &[Block<B>],
+    dinv: &InverseDiagonal<B>,
     b: &[f64],
     x: &[f64],
     i: usize,
-    upper: bool,
-) -> ([f64; B], [f64; B]) {
+    upper: Upper,
+) -> [f64; B] {
     let mut s = [0.0; B];
     s.copy_from_slice(&b[B * i..B * i + B]);
     for (j, m) in a.lower.row(i) {
         mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
     }
-    if upper {
-        a.for_each_upper(i, |j, m| mul_add(&mut s, m, &x[B * j..B * j + B], -1.0));
+    match upper {
+        Upper::Zero => {}
+        Upper::Mirrors => {
+            a.for_each_upper(i, |j, m| mul_add(&mut s, m, &x[B * j..B * j + B], -1.0));
+        }
+        Upper::Products(u) => {
+            for c in 0..B {
+                s[c] -= u[B * i + c];
+            }
+        }
     }
-    let mut y = [0.0; B];
-    mul_add(&mut y, &dinv[i], &s, 1.0);
-    (y, s)
+    dinv.apply(i, &s)
 }
 
 /// One block Gauss-Seidel sweep on `A x = b`, reading whole rows (the V-cycle's from a third sweep
 /// per side on, and the reference its triangle sweeps are tested against).
 fn gauss_seidel<const B: usize>(
     a: &SymBsr<B>,
-    dinv: &[Block<B>],
+    dinv: &InverseDiagonal<B>,
     b: &[f64],
     x: &mut [f64],
     sweep: Sweep,
 ) {
+    let upper = if sweep == Sweep::FromZero {
+        Upper::Zero
+    } else {
+        Upper::Mirrors
+    };
     let mut visit = |i: usize| {
-        let (y, _) = relax_row(a, dinv, b, x, i, sweep != Sweep::FromZero);
+        let y = relax_row(a, dinv, b, x, i, upper);
         x[B * i..B * i + B].copy_from_slice(&y);
     };
     match sweep {
@@ -1028,17 +1132,33 @@ fn gauss_seidel<const B: usize>(
 }
 
 /// A forward block Gauss-Seidel sweep from `x = 0`: row `i` reads only its blocks left of the
-/// diagonal, from the strict lower triangle `l`.
-fn lower_sweep_from_zero<const B: usize>(l: &Bsr<B>, dinv: &[Block<B>], b: &[f64], x: &mut [f64]) {
+/// diagonal, from the strict lower triangle `l`. With `upper`, it also leaves there the part right
+/// of the diagonal of every row at its result, `sum_(j > i) A_ij x_j`, for the next forward sweep
+/// ([`Upper::Products`]): each row pushes `l_ij^T x_i` (the mirror block `A_ji`) to the earlier
+/// rows `j` through its own blocks, so the next sweep gathers no mirror block (at 10^6 poses
+/// 160 MB of scattered reads per V-cycle, for 72 MB of the vector's traffic).
+fn lower_sweep_from_zero<const B: usize>(
+    l: &Bsr<B>,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    mut upper: Option<&mut [f64]>,
+) {
     for i in 0..l.rows {
         let mut s = [0.0; B];
         s.copy_from_slice(&b[B * i..B * i + B]);
         for (j, m) in l.row(i) {
             mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
         }
-        let mut y = [0.0; B];
-        mul_add(&mut y, &dinv[i], &s, 1.0);
+        let y = dinv.apply(i, &s);
         x[B * i..B * i + B].copy_from_slice(&y);
+        if let Some(u) = upper.as_deref_mut() {
+            // Only later rows add to row i's part.
+            u[B * i..B * i + B].fill(0.0);
+            for (j, m) in l.row(i) {
+                mul_add_transpose(&mut u[B * j..B * j + B], m, &y, 1.0);
+            }
+        }
     }
 }
 
@@ -1051,7 +1171,7 @@ fn lower_sweep_from_zero<const B: usize>(l: &Bsr<B>, dinv: &[Block<B>], b: &[f64
 /// sweep needs no pass to clear it.
 fn backward_sweep<const B: usize>(
     l: &Bsr<B>,
-    dinv: &[Block<B>],
+    dinv: &InverseDiagonal<B>,
     b: &[f64],
     x: &mut [f64],
     acc: &mut [f64],
@@ -1059,7 +1179,7 @@ fn backward_sweep<const B: usize>(
     let mut visit = |i: usize| {
         if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
             l.prefetch_row(ahead);
-            prefetch(std::slice::from_ref(&dinv[ahead]));
+            dinv.prefetch(ahead);
         }
         let mut s = [0.0; B];
         for c in 0..B {
@@ -1068,8 +1188,7 @@ fn backward_sweep<const B: usize>(
         for (j, m) in l.row(i) {
             mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
         }
-        let mut y = [0.0; B];
-        mul_add(&mut y, &dinv[i], &s, 1.0);
+        let y = dinv.apply(i, &s);
         x[B * i..B * i + B].copy_from_slice(&y);
         for (j, m) in l.row(i) {
             mul_add_transpose(&mut acc[B * j..B * j + B], m, &y, 1.0);
@@ -1078,41 +1197,37 @@ fn backward_sweep<const B: usize>(
     (0..l.rows).rev().for_each(&mut visit);
 }
 
-/// A forward sweep (`Forward` or `FromZero`) that also returns the residual `r = b - A x` of its
-/// result without another pass over `A`, which must be exactly symmetric (as every level is): once
-/// row `i` moves `x_i` by `d_i`, the residuals of the rows `j < i`, which saw the old `x_i`, change
-/// by `-A_ji d_i = -A_ij^T d_i`, read from row `i`'s blocks left of the diagonal; row `i`'s own
-/// residual starts at `s_i - A_ii x_i`, where `s_i` is what the step solved against.
+/// A forward sweep that also returns the residual `r = b - A x` of its result without another pass
+/// over `A`, which must be exactly symmetric (as every level is): once row `i` moves `x_i` by `d_i`,
+/// the residuals of the rows `j < i`, which saw the old `x_i`, change by `-A_ji d_i = -A_ij^T d_i`,
+/// read from row `i`'s blocks left of the diagonal. Row `i`'s own residual starts at
+/// `s_i - A_ii x_i = 0`, `s_i` being what the step solved against: it is taken as zero (its
+/// rounding is not worth reading the diagonal blocks, 72 MB at 10^6 poses). With [`Upper::Zero`]
+/// the sweep starts from `x = 0`, whatever `x` holds.
 fn forward_sweep_with_residual<const B: usize>(
     a: &SymBsr<B>,
-    dinv: &[Block<B>],
+    dinv: &InverseDiagonal<B>,
     b: &[f64],
     x: &mut [f64],
     r: &mut [f64],
-    sweep: Sweep,
+    upper: Upper,
 ) {
-    debug_assert!(sweep != Sweep::Backward);
-    // From zero the blocks right of the diagonal multiply zeros: neither read nor prefetched.
-    let upper = sweep != Sweep::FromZero;
     for i in 0..a.rows() {
-        if upper {
+        if let Upper::Mirrors = upper {
             a.prefetch_mirrors(i + PREFETCH_AHEAD);
         }
-        let (y, s) = relax_row(a, dinv, b, x, i, upper);
-        // From zero the old x_i is 0, whatever `x` holds.
+        let y = relax_row(a, dinv, b, x, i, upper);
         let mut d = y;
-        if sweep == Sweep::Forward {
+        if !matches!(upper, Upper::Zero) {
             for c in 0..B {
                 d[c] -= x[B * i + c];
             }
         }
         x[B * i..B * i + B].copy_from_slice(&y);
-        let mut own = s;
         for (j, m) in a.lower.row(i) {
             mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
         }
-        mul_add(&mut own, &a.diag[i], &y, -1.0);
-        r[B * i..B * i + B].copy_from_slice(&own);
+        r[B * i..B * i + B].fill(0.0);
     }
 }
 
@@ -1276,7 +1391,7 @@ impl Aggregates {
 }
 
 /// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.
-fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &[Block<B>]) -> f64 {
+fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &InverseDiagonal<B>) -> f64 {
     let n = B * a.rows();
     let mut v: Vec<f64> = (0..n)
         .map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0)
@@ -1292,9 +1407,9 @@ fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &[Block<B>]) -> f64 {
         v.iter_mut().for_each(|x| *x /= norm);
         // w = D^-1 A v and ||w||^2 in one pass (the squares summed in index order).
         let mut sq = -0.0;
-        for (i, d) in dinv.iter().enumerate() {
+        for i in 0..dinv.len() {
             a.prefetch_mirrors(i + PREFETCH_AHEAD);
-            let y = d * BlockVector::<B>::from(a.row_product(i, &v));
+            let y = dinv.block(i) * BlockVector::<B>::from(a.row_product(i, &v));
             set::<B>(&mut w, i, &y);
             sq = y.iter().fold(sq, |s, x| s + x * x);
         }
@@ -1399,6 +1514,38 @@ mod tests {
     }
 
     #[test]
+    fn the_packed_inverse_diagonal_is_the_inverses_and_applies_them_as_the_full_blocks() {
+        // The closed-form inverse of an exactly symmetric block is exactly symmetric, so the packed
+        // lower triangle is the whole inverse, and `apply` is the full block's product bit for bit.
+        let mut rng = StdRng::seed_from_u64(21);
+        let a = grid(6, &mut rng);
+        let mut d = InverseDiagonal::default();
+        inverse_diagonal(&a, &mut d).unwrap();
+        assert_eq!(d.len(), a.rows());
+        for (i, m) in a.diag.iter().enumerate() {
+            let sym = 0.5 * (m + m.transpose());
+            let inv = spd_inverse(&sym).unwrap();
+            assert_eq!(inv, inv.transpose(), "block {i}");
+            let mut one = InverseDiagonal::default();
+            one.push(&inv);
+            assert_eq!(one.block(0), inv);
+            let s = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                0.3,
+            ];
+            let mut y = [0.0; 3];
+            mul_add(&mut y, &inv, &s, 1.0);
+            assert_eq!(one.apply(0, &s), y);
+            // And the grid's own blocks: within rounding of their inverses.
+            let err = (d.block(i) * m - Matrix3::identity()).abs().max();
+            assert!(err < 1e-12, "block {i}: {err}");
+        }
+        assert_eq!(InverseDiagonal::<3>::index(2, 2), 5);
+        assert_eq!(InverseDiagonal::<2>::index(1, 0), 1);
+    }
+
+    #[test]
     fn spd_inverse_agrees_with_cholesky_and_rejects_indefinite_blocks() {
         let mut rng = StdRng::seed_from_u64(5);
         check_spd_inverse::<1>(&mut rng);
@@ -1437,9 +1584,9 @@ mod tests {
     }
 
     /// [`grid`] from a seed, with its inverse diagonal blocks (the smoother's).
-    fn grid_and_inverse_diagonal(side: usize, seed: u64) -> (SymBsr<3>, Vec<Matrix3<f64>>) {
+    fn grid_and_inverse_diagonal(side: usize, seed: u64) -> (SymBsr<3>, InverseDiagonal<3>) {
         let a = grid(side, &mut StdRng::seed_from_u64(seed));
-        let mut dinv = Vec::new();
+        let mut dinv = InverseDiagonal::default();
         inverse_diagonal(&a, &mut dinv).unwrap();
         (a, dinv)
     }
@@ -1559,8 +1706,25 @@ mod tests {
         assert!(full.iter().all(|v| v.is_finite() && *v != 0.0));
         // The same from the strict lower triangle alone.
         let mut split = vec![7.0; b.len()];
-        lower_sweep_from_zero(&a.lower, &dinv, &b, &mut split);
+        lower_sweep_from_zero(&a.lower, &dinv, &b, &mut split, None);
         assert_eq!(full, split);
+        // Leaving the upper parts changes nothing of the sweep, and they are `U x` of its result
+        // (the vector starts stale: every entry must be written).
+        let mut upper = vec![f64::NAN; b.len()];
+        let mut with_upper = vec![7.0; b.len()];
+        lower_sweep_from_zero(&a.lower, &dinv, &b, &mut with_upper, Some(&mut upper));
+        assert_eq!(full, with_upper);
+        let mut ux = vec![0.0; b.len()];
+        for i in 0..a.rows() {
+            let mut s = [0.0; 3];
+            a.for_each_upper(i, |j, m| mul_add(&mut s, m, &full[3 * j..3 * j + 3], 1.0));
+            ux[3 * i..3 * i + 3].copy_from_slice(&s);
+        }
+        let scale = ux.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0);
+        for (k, (p, q)) in upper.iter().zip(&ux).enumerate() {
+            assert!((p - q).abs() <= 1e-14 * scale, "{k}: {p} vs {q}");
+        }
         // A V-cycle reuses its vectors: with one to three sweeps per side, the same right-hand
         // side gives the same result after another one.
         for sweeps in [1, 2, 3] {
@@ -1614,23 +1778,38 @@ mod tests {
         let (a, dinv) = grid_and_inverse_diagonal(9, 8);
         let n = 3 * a.rows();
         let b: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
-        for sweep in [Sweep::FromZero, Sweep::Forward] {
+        let x0: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).cos()).collect();
+        // The upper parts at `x0`, as a sweep from zero leaves them for its result.
+        let mut ux0 = vec![0.0; n];
+        for i in 0..a.rows() {
+            let mut s = [0.0; 3];
+            a.for_each_upper(i, |j, m| mul_add(&mut s, m, &x0[3 * j..3 * j + 3], 1.0));
+            ux0[3 * i..3 * i + 3].copy_from_slice(&s);
+        }
+        let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (sweep, upper) in [
+            (Sweep::FromZero, Upper::Zero),
+            (Sweep::Forward, Upper::Mirrors),
+            (Sweep::Forward, Upper::Products(&ux0)),
+        ] {
             // From zero the sweeps must not read what `x` held before (a V-cycle's stale vector).
-            let (start, stale): (Vec<f64>, Vec<f64>) = match sweep {
-                Sweep::FromZero => (vec![0.0; n], (0..n).map(|k| k as f64).collect()),
-                _ => {
-                    let x0: Vec<f64> = (0..n).map(|k| (0.3 * k as f64).cos()).collect();
-                    (x0.clone(), x0)
-                }
+            let (start, stale): (Vec<f64>, Vec<f64>) = match upper {
+                Upper::Zero => (vec![0.0; n], (0..n).map(|k| k as f64).collect()),
+                _ => (x0.clone(), x0.clone()),
             };
             let (mut x, mut fused) = (start, stale);
             let mut r = vec![f64::NAN; n];
             gauss_seidel(&a, &dinv, &b, &mut x, sweep);
-            forward_sweep_with_residual(&a, &dinv, &b, &mut fused, &mut r, sweep);
-            assert_eq!(x, fused);
+            forward_sweep_with_residual(&a, &dinv, &b, &mut fused, &mut r, upper);
+            for (p, q) in x.iter().zip(&fused) {
+                // The given upper parts are summed before they are subtracted: rounding.
+                assert!((p - q).abs() <= 1e-14 * scale, "{p} vs {q}");
+            }
+            if !matches!(upper, Upper::Products(_)) {
+                assert_eq!(x, fused);
+            }
             let mut ax = vec![0.0; n];
-            a.mul_vec(&x, &mut ax);
-            let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            a.mul_vec(&fused, &mut ax);
             for k in 0..n {
                 assert!(
                     (r[k] - (b[k] - ax[k])).abs() < 1e-12 * scale,
@@ -1777,7 +1956,7 @@ mod tests {
         );
         assert!(dot(&v1, &b1) > 0.0 && dot(&v2, &b2) > 0.0);
         // Preconditioned CG to a relative residual of 1e-8: the V-cycle against block Jacobi.
-        let mut jacobi = Vec::new();
+        let mut jacobi = InverseDiagonal::default();
         inverse_diagonal(&a, &mut jacobi).unwrap();
         let (mut x, mut r) = (vec![0.0; n], vec![f64::NAN; n]);
         let with_amg = pcg(&a, |r, z| amg.vcycle(r, z), &b1, &mut x, &mut r, 1e-8, 2000).unwrap();
@@ -1802,8 +1981,8 @@ mod tests {
         let with_jacobi = pcg(
             &a,
             |r, z| {
-                for (i, d) in jacobi.iter().enumerate() {
-                    set::<3>(z, i, &(d * get::<3>(r, i)));
+                for i in 0..jacobi.len() {
+                    set::<3>(z, i, &(jacobi.block(i) * get::<3>(r, i)));
                 }
             },
             &b1,
