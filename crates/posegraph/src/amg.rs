@@ -559,6 +559,8 @@ struct Level<const B: usize> {
     pt: Bsr<B>,
     rho: f64,
     ap: Structure,
+    /// When each row's second sweep may follow the first ([`Lag`]).
+    lag: Lag,
 }
 
 impl<const B: usize> Level<B> {
@@ -647,6 +649,7 @@ impl<const B: usize> Amg<B> {
                 pt,
                 rho,
                 ap,
+                lag: Lag::new(&a),
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
             level.a = a;
@@ -804,27 +807,20 @@ impl<const B: usize> Amg<B> {
             // and leaves the rows' upper parts for a second, last sweep; a middle one reads whole
             // rows. The last also returns the residual.
             let sweeps = self.settings.sweeps;
-            let mut upper = Upper::Zero;
-            for k in 1..sweeps {
-                if k == 1 {
-                    let last_next = sweeps == 2;
-                    lower_sweep_from_zero(
-                        &lev.a.lower,
-                        &lev.dinv,
-                        b,
-                        x,
-                        last_next.then_some(&mut *u),
-                    );
-                    upper = if last_next {
-                        Upper::Products(u)
+            if sweeps == 2 {
+                forward_sweep_pair(&lev.a, &lev.lag, &lev.dinv, b, x, u, r);
+            } else {
+                let mut upper = Upper::Zero;
+                for k in 1..sweeps {
+                    if k == 1 {
+                        lower_sweep_from_zero(&lev.a.lower, &lev.dinv, b, x, None);
                     } else {
-                        Upper::Mirrors
-                    };
-                } else {
-                    gauss_seidel(&lev.a, &lev.dinv, b, x, Sweep::Forward);
+                        gauss_seidel(&lev.a, &lev.dinv, b, x, Sweep::Forward);
+                    }
+                    upper = Upper::Mirrors;
                 }
+                forward_sweep_with_residual(&lev.a, &lev.dinv, b, x, r, upper);
             }
-            forward_sweep_with_residual(&lev.a, &lev.dinv, b, x, r, upper);
             lev.p.mul_transpose_vec(r, &mut below[0].b);
         }
         let last = work.last_mut().expect("one work set per level");
@@ -832,12 +828,16 @@ impl<const B: usize> Amg<B> {
         solve_coarsest(&mut last.x);
         for (l, lev) in self.levels.iter().enumerate().rev() {
             let (here, below) = work.split_at_mut(l + 1);
-            let (b, x, r, _) = here[l].vectors((l == 0).then_some((b, &mut *x)));
+            let (b, x, r, u) = here[l].vectors((l == 0).then_some((b, &mut *x)));
             lev.p.mul_vec_add(&below[0].x, x);
-            // `r` is free again: the backward sweeps' accumulator.
+            // `r` is free again: the backward sweeps' accumulator (and `u` the second's in a pair).
             r.iter_mut().for_each(|v| *v = 0.0);
-            for _ in 0..self.settings.sweeps {
-                backward_sweep(&lev.a.lower, &lev.dinv, b, x, r);
+            if self.settings.sweeps == 2 {
+                backward_sweep_pair(&lev.a.lower, &lev.lag, &lev.dinv, b, x, r, u);
+            } else {
+                for _ in 0..self.settings.sweeps {
+                    backward_sweep(&lev.a.lower, &lev.dinv, b, x, r);
+                }
             }
         }
     }
@@ -1145,19 +1145,118 @@ fn lower_sweep_from_zero<const B: usize>(
     mut upper: Option<&mut [f64]>,
 ) {
     for i in 0..l.rows {
-        let mut s = [0.0; B];
-        s.copy_from_slice(&b[B * i..B * i + B]);
+        sweep_row_from_zero(l, dinv, b, x, i, upper.as_deref_mut());
+    }
+}
+
+/// Row `i` of [`lower_sweep_from_zero`].
+#[inline(always)]
+fn sweep_row_from_zero<const B: usize>(
+    l: &Bsr<B>,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    i: usize,
+    upper: Option<&mut [f64]>,
+) {
+    let mut s = [0.0; B];
+    s.copy_from_slice(&b[B * i..B * i + B]);
+    for (j, m) in l.row(i) {
+        mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+    }
+    let y = dinv.apply(i, &s);
+    x[B * i..B * i + B].copy_from_slice(&y);
+    if let Some(u) = upper {
+        // Only later rows add to row i's part.
+        u[B * i..B * i + B].fill(0.0);
         for (j, m) in l.row(i) {
-            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+            mul_add_transpose(&mut u[B * j..B * j + B], m, &y, 1.0);
         }
-        let y = dinv.apply(i, &s);
-        x[B * i..B * i + B].copy_from_slice(&y);
-        if let Some(u) = upper.as_deref_mut() {
-            // Only later rows add to row i's part.
-            u[B * i..B * i + B].fill(0.0);
-            for (j, m) in l.row(i) {
-                mul_add_transpose(&mut u[B * j..B * j + B], m, &y, 1.0);
-            }
+    }
+}
+
+/// When the second of two sweeps in one pass may visit each row ([`forward_sweep_pair`],
+/// [`backward_sweep_pair`]): once the first has visited every row the second's step there reads.
+/// Forward, row `k` needs the first sweep past its last column; backward, past its first. Each row
+/// then waits on the matrix's bandwidth: at 10^6 poses in bandwidth order at most 1,829 rows
+/// (level 1: 1,681), so the second sweep finds the rows the first just read in cache, and a pair
+/// of sweeps reads the matrix once.
+#[derive(Clone, Debug, Default)]
+struct Lag {
+    /// Per row `k`, the last row the forward pair's first sweep must have visited before the second
+    /// visits `k`: the largest column in rows `0..=k` (a running maximum, as the second sweep
+    /// visits rows in order).
+    forward: Vec<Col>,
+    /// Per row `k`, the row down to which the backward pair's first sweep must have visited: the
+    /// smallest column in rows `k..`.
+    backward: Vec<Col>,
+}
+
+impl Lag {
+    fn new<const B: usize>(a: &SymBsr<B>) -> Self {
+        let n = a.rows();
+        let (mut forward, mut backward) = (vec![0; n], vec![0; n]);
+        let mut reach = 0;
+        for (k, f) in forward.iter_mut().enumerate() {
+            reach = a.row_columns(k).fold(reach, usize::max);
+            *f = col_index(reach);
+        }
+        let mut low = n;
+        for (k, b) in backward.iter_mut().enumerate().rev() {
+            low = a.row_columns(k).fold(low, usize::min);
+            *b = col_index(low);
+        }
+        Lag { forward, backward }
+    }
+}
+
+/// Two forward sweeps from `x = 0`, the second returning the residual ([`lower_sweep_from_zero`]
+/// leaving the upper parts in `u`, then [`forward_sweep_with_residual`] with [`Upper::Products`]),
+/// in one pass: the second visits each row as soon as the first has visited all the rows whose
+/// values it reads ([`Lag`]). Bit for bit the two sweeps one after the other: the first reads
+/// `x_j` only of rows whose second visit is still to come (they are its rows' neighbours), and the
+/// second the first's `u_k` once every row adding to it has been visited.
+fn forward_sweep_pair<const B: usize>(
+    a: &SymBsr<B>,
+    lag: &Lag,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    u: &mut [f64],
+    r: &mut [f64],
+) {
+    let n = a.rows();
+    let mut k = 0;
+    for i in 0..n {
+        sweep_row_from_zero(&a.lower, dinv, b, x, i, Some(&mut *u));
+        while k < n && lag.forward[k] as usize <= i {
+            residual_sweep_row(a, dinv, b, x, r, k, Upper::Products(u));
+            k += 1;
+        }
+    }
+}
+
+/// Two [`backward_sweep`]s in one pass, as [`forward_sweep_pair`]: the second, with its own
+/// accumulator `acc2` (any values on entry, all zero on return; the first clears each row's
+/// entry before the second can push to it), visits each row once the first has visited every row
+/// left of it in its pattern. Bit for bit the two sweeps one after the other.
+fn backward_sweep_pair<const B: usize>(
+    l: &Bsr<B>,
+    lag: &Lag,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    acc: &mut [f64],
+    acc2: &mut [f64],
+) {
+    let n = l.rows;
+    let mut k = n;
+    for i in (0..n).rev() {
+        backward_row(l, dinv, b, x, acc, i);
+        acc2[B * i..B * i + B].fill(0.0);
+        while k > 0 && lag.backward[k - 1] as usize >= i {
+            k -= 1;
+            backward_row(l, dinv, b, x, acc2, k);
         }
     }
 }
@@ -1176,25 +1275,37 @@ fn backward_sweep<const B: usize>(
     x: &mut [f64],
     acc: &mut [f64],
 ) {
-    let mut visit = |i: usize| {
-        if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
-            l.prefetch_row(ahead);
-            dinv.prefetch(ahead);
-        }
-        let mut s = [0.0; B];
-        for c in 0..B {
-            s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
-        }
-        for (j, m) in l.row(i) {
-            mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
-        }
-        let y = dinv.apply(i, &s);
-        x[B * i..B * i + B].copy_from_slice(&y);
-        for (j, m) in l.row(i) {
-            mul_add_transpose(&mut acc[B * j..B * j + B], m, &y, 1.0);
-        }
-    };
-    (0..l.rows).rev().for_each(&mut visit);
+    for i in (0..l.rows).rev() {
+        backward_row(l, dinv, b, x, acc, i);
+    }
+}
+
+/// Row `i` of [`backward_sweep`].
+#[inline(always)]
+fn backward_row<const B: usize>(
+    l: &Bsr<B>,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    acc: &mut [f64],
+    i: usize,
+) {
+    if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
+        l.prefetch_row(ahead);
+        dinv.prefetch(ahead);
+    }
+    let mut s = [0.0; B];
+    for c in 0..B {
+        s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
+    }
+    for (j, m) in l.row(i) {
+        mul_add(&mut s, m, &x[B * j..B * j + B], -1.0);
+    }
+    let y = dinv.apply(i, &s);
+    x[B * i..B * i + B].copy_from_slice(&y);
+    for (j, m) in l.row(i) {
+        mul_add_transpose(&mut acc[B * j..B * j + B], m, &y, 1.0);
+    }
 }
 
 /// A forward sweep that also returns the residual `r = b - A x` of its result without another pass
@@ -1216,19 +1327,33 @@ fn forward_sweep_with_residual<const B: usize>(
         if let Upper::Mirrors = upper {
             a.prefetch_mirrors(i + PREFETCH_AHEAD);
         }
-        let y = relax_row(a, dinv, b, x, i, upper);
-        let mut d = y;
-        if !matches!(upper, Upper::Zero) {
-            for c in 0..B {
-                d[c] -= x[B * i + c];
-            }
-        }
-        x[B * i..B * i + B].copy_from_slice(&y);
-        for (j, m) in a.lower.row(i) {
-            mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
-        }
-        r[B * i..B * i + B].fill(0.0);
+        residual_sweep_row(a, dinv, b, x, r, i, upper);
     }
+}
+
+/// Row `i` of [`forward_sweep_with_residual`].
+#[inline(always)]
+fn residual_sweep_row<const B: usize>(
+    a: &SymBsr<B>,
+    dinv: &InverseDiagonal<B>,
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut [f64],
+    i: usize,
+    upper: Upper,
+) {
+    let y = relax_row(a, dinv, b, x, i, upper);
+    let mut d = y;
+    if !matches!(upper, Upper::Zero) {
+        for c in 0..B {
+            d[c] -= x[B * i + c];
+        }
+    }
+    x[B * i..B * i + B].copy_from_slice(&y);
+    for (j, m) in a.lower.row(i) {
+        mul_add_transpose(&mut r[B * j..B * j + B], m, &d, -1.0);
+    }
+    r[B * i..B * i + B].fill(0.0);
 }
 
 /// Greedy aggregation of the block graph (Vanek et al.'s three passes; every connection counts as
@@ -1817,6 +1942,58 @@ mod tests {
                     r[k]
                 );
             }
+        }
+    }
+
+    #[test]
+    fn sweep_pairs_in_one_pass_are_the_two_sweeps_bit_for_bit() {
+        // A grid (bandwidth: one row of the grid) and the same with random long-range blocks, so
+        // that some rows wait long for the first sweep.
+        let mut rng = StdRng::seed_from_u64(31);
+        let grid_a = grid(12, &mut rng);
+        let n = grid_a.rows();
+        let mut diag = grid_a.diag.clone();
+        let mut off: Vec<(usize, usize, Matrix3<f64>)> = (0..n)
+            .flat_map(|i| {
+                let lower = &grid_a.lower;
+                (lower.ptr[i]..lower.ptr[i + 1])
+                    .map(move |k| (i, lower.col[k] as usize, lower.val[k]))
+            })
+            .collect();
+        for _ in 0..40 {
+            let (i, j) = (rng.random_range(0..n), rng.random_range(0..n));
+            if i != j && !off.iter().any(|&(p, q, _)| (p, q) == (i.max(j), i.min(j))) {
+                let l = random_block(&mut rng);
+                let w = l * l.transpose() + Matrix3::identity();
+                diag[i] += w;
+                diag[j] += w;
+                off.push((i.max(j), i.min(j), -w));
+            }
+        }
+        let long = SymBsr::symmetric(&diag, &off);
+        for a in [grid_a, long] {
+            let mut dinv = InverseDiagonal::default();
+            inverse_diagonal(&a, &mut dinv).unwrap();
+            let lag = Lag::new(&a);
+            let m = 3 * a.rows();
+            let b: Vec<f64> = (0..m).map(|k| (0.7 * k as f64).sin()).collect();
+            // Forward: stale vectors, as a V-cycle hands them over.
+            let (mut x1, mut u1, mut r1) = (vec![5.0; m], vec![f64::NAN; m], vec![f64::NAN; m]);
+            lower_sweep_from_zero(&a.lower, &dinv, &b, &mut x1, Some(&mut u1));
+            forward_sweep_with_residual(&a, &dinv, &b, &mut x1, &mut r1, Upper::Products(&u1));
+            let (mut x2, mut u2, mut r2) = (vec![5.0; m], vec![f64::NAN; m], vec![f64::NAN; m]);
+            forward_sweep_pair(&a, &lag, &dinv, &b, &mut x2, &mut u2, &mut r2);
+            assert_eq!(x1, x2);
+            assert_eq!(r1, r2);
+            // Backward, from the forward pair's iterate.
+            let (mut y1, mut acc1) = (x1.clone(), vec![0.0; m]);
+            backward_sweep(&a.lower, &dinv, &b, &mut y1, &mut acc1);
+            backward_sweep(&a.lower, &dinv, &b, &mut y1, &mut acc1);
+            let (mut y2, mut acc, mut acc2) = (x1.clone(), vec![0.0; m], vec![f64::NAN; m]);
+            backward_sweep_pair(&a.lower, &lag, &dinv, &b, &mut y2, &mut acc, &mut acc2);
+            assert_eq!(y1, y2);
+            assert!(acc.iter().chain(&acc2).all(|&v| v == 0.0));
+            assert_ne!(y1, x1);
         }
     }
 
