@@ -803,9 +803,9 @@ impl<const B: usize> Amg<B> {
         for (l, lev) in self.levels.iter().enumerate() {
             let (here, below) = work.split_at_mut(l + 1);
             let (b, x, r, u) = here[l].vectors((l == 0).then_some((b, &mut *x)));
-            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros),
-            // and leaves the rows' upper parts for a second, last sweep; a middle one reads whole
-            // rows. The last also returns the residual.
+            // From x = 0 the first sweep needs only the lower triangle (the rest multiplies zeros).
+            // Two sweeps run in one pass, the first leaving the rows' upper parts for the second;
+            // with more, the later ones read whole rows. The last also returns the residual.
             let sweeps = self.settings.sweeps;
             if sweeps == 2 {
                 forward_sweep_pair(&lev.a, &lev.lag, &lev.dinv, b, x, u, r);
