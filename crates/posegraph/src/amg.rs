@@ -1252,6 +1252,8 @@ fn backward_sweep_pair<const B: usize>(
     let n = l.rows;
     let mut k = n;
     for i in (0..n).rev() {
+        // Only the first sweep prefetches: the second finds its rows in cache.
+        prefetch_backward(l, dinv, i);
         backward_row(l, dinv, b, x, acc, i);
         acc2[B * i..B * i + B].fill(0.0);
         while k > 0 && lag.backward[k - 1] as usize >= i {
@@ -1276,7 +1278,17 @@ fn backward_sweep<const B: usize>(
     acc: &mut [f64],
 ) {
     for i in (0..l.rows).rev() {
+        prefetch_backward(l, dinv, i);
         backward_row(l, dinv, b, x, acc, i);
+    }
+}
+
+/// Prefetches what a descending sweep at row `i` reads `PREFETCH_AHEAD` rows later.
+#[inline(always)]
+fn prefetch_backward<const B: usize>(l: &Bsr<B>, dinv: &InverseDiagonal<B>, i: usize) {
+    if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
+        l.prefetch_row(ahead);
+        dinv.prefetch(ahead);
     }
 }
 
@@ -1290,10 +1302,6 @@ fn backward_row<const B: usize>(
     acc: &mut [f64],
     i: usize,
 ) {
-    if let Some(ahead) = i.checked_sub(PREFETCH_AHEAD) {
-        l.prefetch_row(ahead);
-        dinv.prefetch(ahead);
-    }
     let mut s = [0.0; B];
     for c in 0..B {
         s[c] = b[B * i + c] - std::mem::take(&mut acc[B * i + c]);
