@@ -322,13 +322,13 @@ impl<const B: usize> Bsr<B> {
 
 /// A matrix whose block rows can be visited in column order.
 trait BlockRows<const B: usize> {
+    #[cfg(test)]
     fn num_rows(&self) -> usize;
     fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>));
-    /// Prefetches what visiting row `i` gathers from elsewhere (by default nothing).
-    fn prefetch_gathered(&self, _i: usize) {}
 }
 
 impl<const B: usize> BlockRows<B> for Bsr<B> {
+    #[cfg(test)]
     fn num_rows(&self) -> usize {
         self.rows
     }
@@ -342,6 +342,7 @@ impl<const B: usize> BlockRows<B> for Bsr<B> {
 }
 
 impl<const B: usize> BlockRows<B> for SymBsr<B> {
+    #[cfg(test)]
     fn num_rows(&self) -> usize {
         self.rows()
     }
@@ -350,16 +351,12 @@ impl<const B: usize> BlockRows<B> for SymBsr<B> {
     fn visit_row(&self, i: usize, f: impl FnMut(usize, &Block<B>)) {
         self.for_each_in_row(i, f);
     }
-
-    #[inline(always)]
-    fn prefetch_gathered(&self, i: usize) {
-        self.prefetch_mirrors(i);
-    }
 }
 
 /// The values of `a * other` into `out`, which holds the pattern of that product (from
 /// [`Structure::product`]); `slot` is scratch, all `usize::MAX` between calls. `finish(i, cols,
 /// vals)` is called on each row of the product once it is summed, while it is in cache.
+#[cfg(test)]
 fn matmul_values<const B: usize>(
     a: &impl BlockRows<B>,
     other: &Bsr<B>,
@@ -369,80 +366,166 @@ fn matmul_values<const B: usize>(
 ) {
     slot.resize(other.cols.max(slot.len()), usize::MAX);
     for i in 0..a.num_rows() {
-        a.prefetch_gathered(i + PREFETCH_AHEAD);
-        let r = out.ptr[i]..out.ptr[i + 1];
-        for k in r.clone() {
-            slot[out.col[k] as usize] = k;
-            out.val[k] = Block::<B>::zeros();
-        }
-        let val = &mut out.val;
-        a.visit_row(i, |k, m| {
-            for (j, b) in other.row(k) {
-                mul_add_block(&mut val[slot[j]], m, b);
-            }
-        });
-        for k in r.clone() {
-            slot[out.col[k] as usize] = usize::MAX;
-        }
-        finish(i, &out.col[r.clone()], &mut out.val[r]);
+        matmul_row(a, other, out, slot, i, &mut finish);
     }
 }
 
-/// The Galerkin product `P^T A P` into `out`, which holds its pattern, without storing `A P`: for
-/// each fine row `i`, row `i` of `A P` (pattern `ap`, from [`Structure::product`]) is summed into
-/// `row` (`slot` is scratch, all `usize::MAX` between calls), and each block `P_ic^T (A P)_id` with
-/// `d <= c` is added to the coarse block `(c, d)`, which is all `out` stores. The diagonal blocks
-/// are then symmetrized, so the result is exactly symmetric, as the symmetric V-cycle assumes. The
-/// sums run in the order of the row-by-row product `P^T (A P)`. At 10^6 poses the finest level's
-/// product takes 0.53-0.57 s, as with `A P` stored (0.55 s), in 507 MB less memory.
-fn galerkin_values<const B: usize>(
+/// Row `i` of [`matmul_values`] (`slot` sized to `other`'s columns).
+#[inline(always)]
+fn matmul_row<const B: usize>(
+    a: &impl BlockRows<B>,
+    other: &Bsr<B>,
+    out: &mut Bsr<B>,
+    slot: &mut [usize],
+    i: usize,
+    finish: &mut impl FnMut(usize, &[Col], &mut [Block<B>]),
+) {
+    let r = out.ptr[i]..out.ptr[i + 1];
+    for k in r.clone() {
+        slot[out.col[k] as usize] = k;
+        out.val[k] = Block::<B>::zeros();
+    }
+    let val = &mut out.val;
+    a.visit_row(i, |k, m| {
+        for (j, b) in other.row(k) {
+            mul_add_block(&mut val[slot[j]], m, b);
+        }
+    });
+    for k in r.clone() {
+        slot[out.col[k] as usize] = usize::MAX;
+    }
+    finish(i, &out.col[r.clone()], &mut out.val[r]);
+}
+
+/// Where the Galerkin product's blocks go ([`galerkin_row`]): per block of `P` (row `i`, column
+/// `c`, in storage order), the positions in the coarse matrix's strict lower triangle of the
+/// blocks `(c, d)` for the columns `d < c` of row `i` of `A P` (pattern `ap`), in column order.
+/// The next column of that row is `c` itself (`A_ii P_ic`), whose block is the coarse diagonal's.
+/// Made once per structure, so that no recomputation searches the coarse rows: at 10^6 poses
+/// 12.6 million positions (50 MB) on the finest level.
+fn galerkin_targets<const B: usize>(p: &Bsr<B>, ap: &Structure, out: &SymBsr<B>) -> Vec<Col> {
+    let lower = &out.lower;
+    let mut targets = Vec::new();
+    for i in 0..p.rows {
+        let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
+        for (c, _) in p.row(i) {
+            let coarse_row = &lower.col[lower.ptr[c]..lower.ptr[c + 1]];
+            for &d in cols.iter().take_while(|&&d| (d as usize) < c) {
+                let q = coarse_row
+                    .binary_search(&d)
+                    .expect("P^T A P's pattern holds every (c, d) of P_ic^T (A P)_id");
+                targets.push(col_index(lower.ptr[c] + q));
+            }
+        }
+    }
+    targets
+}
+
+/// Scratch for [`prolongator_and_galerkin`]: per coarse column, its position in the prolongator's
+/// row and in the row of `A P` being summed (all `usize::MAX` between rows), and that row.
+#[derive(Default)]
+struct GalerkinScratch<const B: usize> {
+    p_slot: Vec<usize>,
+    ap_slot: Vec<usize>,
+    ap_row: Vec<Block<B>>,
+}
+
+/// The smoothed prolongator `P = (I - w D^-1 A) P_t` into `p` and the Galerkin product `P^T A P`
+/// into `out` (both holding their patterns), in one pass over `a`:
+/// - row `i` of `P` is made from row `i` of `A P_t` as soon as that is summed;
+/// - row `k` of `A P` needs the rows of `P` of all of row `k`'s columns, so it follows at the
+///   matrix's bandwidth ([`Lag`]), and finds the rows of `a` and `P` that it reads in cache. It is
+///   summed into scratch, and each block `P_kc^T (A P)_kd` with `d <= c` is added to the coarse
+///   block `(c, d)` at the position kept in `targets` ([`galerkin_targets`]);
+/// - only the lower triangle and the diagonal are stored, and the diagonal blocks are then
+///   symmetrized, so the result is exactly symmetric, as the symmetric V-cycle assumes.
+///
+/// The sums run in the order of the row-by-row products `A P_t` and `P^T (A P)`. At 10^6 poses (in
+/// one process, best of three each, over five recomputations) the finest level takes 0.41-0.64 s
+/// against 0.50-0.73 s for two passes that each read its matrix from memory, the second
+/// searching the coarse rows for each block.
+#[allow(clippy::too_many_arguments)]
+fn prolongator_and_galerkin<const B: usize>(
+    a: &SymBsr<B>,
+    lag: &Lag,
+    (pt, dinv, w): (&Bsr<B>, &InverseDiagonal<B>, f64),
+    p: &mut Bsr<B>,
+    ap: &Structure,
+    targets: &[Col],
+    out: &mut SymBsr<B>,
+    scratch: &mut GalerkinScratch<B>,
+) {
+    let GalerkinScratch {
+        p_slot,
+        ap_slot,
+        ap_row,
+    } = scratch;
+    p_slot.resize(p.cols.max(p_slot.len()), usize::MAX);
+    ap_slot.resize(p.cols.max(ap_slot.len()), usize::MAX);
+    out.clear();
+    let mut smooth = |i: usize, cols: &[Col], vals: &mut [Block<B>]| {
+        let (c0, t, d) = (pt.col[i], pt.val[i], dinv.block(i));
+        for (&c, v) in cols.iter().zip(vals) {
+            let m = (d * *v) * (-w);
+            *v = if c == c0 { t + m } else { m };
+        }
+    };
+    let (n, mut k, mut targets) = (a.rows(), 0, targets);
+    for i in 0..n {
+        a.prefetch_mirrors(i + PREFETCH_AHEAD);
+        matmul_row(a, pt, p, p_slot, i, &mut smooth);
+        while k < n && lag.forward[k] as usize <= i {
+            galerkin_row(a, p, ap, &mut targets, out, ap_slot, ap_row, k);
+            k += 1;
+        }
+    }
+    debug_assert!(k == n && targets.is_empty());
+    for d in out.diag.iter_mut() {
+        *d = 0.5 * (*d + d.transpose());
+    }
+}
+
+/// Row `k` of `A P` summed into `row`, and its products `P_kc^T (A P)_kd`, `d <= c`, added to
+/// `out` at the positions that `targets` starts with (consumed).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn galerkin_row<const B: usize>(
     a: &SymBsr<B>,
     p: &Bsr<B>,
     ap: &Structure,
+    targets: &mut &[Col],
     out: &mut SymBsr<B>,
-    slot: &mut Vec<usize>,
+    slot: &mut [usize],
     row: &mut Vec<Block<B>>,
+    k: usize,
 ) {
-    slot.resize(p.cols.max(slot.len()), usize::MAX);
-    out.clear();
-    for i in 0..a.rows() {
-        a.prefetch_mirrors(i + PREFETCH_AHEAD);
-        let cols = &ap.col[ap.ptr[i]..ap.ptr[i + 1]];
-        for (t, &d) in cols.iter().enumerate() {
-            slot[d as usize] = t;
-        }
-        row.clear();
-        row.resize(cols.len(), Block::<B>::zeros());
-        a.for_each_in_row(i, |j, m| {
-            for (d, b) in p.row(j) {
-                mul_add_block(&mut row[slot[d]], m, b);
-            }
-        });
-        for (c, pic) in p.row(i) {
-            let pt = pic.transpose();
-            // Both column lists are sorted: walk the coarse row's lower triangle alongside.
-            let lower = &mut out.lower;
-            let mut q = lower.ptr[c];
-            for (&d, m) in cols.iter().zip(row.iter()) {
-                let d = d as usize;
-                if d >= c {
-                    if d == c {
-                        mul_add_block(&mut out.diag[c], &pt, m);
-                    }
-                    break;
-                }
-                while lower.col[q] as usize != d {
-                    q += 1;
-                }
-                mul_add_block(&mut lower.val[q], &pt, m);
-            }
-        }
-        for &d in cols {
-            slot[d as usize] = usize::MAX;
-        }
+    let cols = &ap.col[ap.ptr[k]..ap.ptr[k + 1]];
+    for (t, &d) in cols.iter().enumerate() {
+        slot[d as usize] = t;
     }
-    for d in out.diag.iter_mut() {
-        *d = 0.5 * (*d + d.transpose());
+    row.clear();
+    row.resize(cols.len(), Block::<B>::zeros());
+    a.for_each_in_row(k, |j, m| {
+        for (d, b) in p.row(j) {
+            mul_add_block(&mut row[slot[d]], m, b);
+        }
+    });
+    let mut n = 0;
+    for (c, pkc) in p.row(k) {
+        // Columns below c go to the lower triangle; column c is there (A_kk P_kc).
+        while (cols[n] as usize) < c {
+            n += 1;
+        }
+        let pt = pkc.transpose();
+        let (here, rest) = targets.split_at(n);
+        for (&q, m) in here.iter().zip(&row[..n]) {
+            mul_add_block(&mut out.lower.val[q as usize], &pt, m);
+        }
+        *targets = rest;
+        mul_add_block(&mut out.diag[c], &pt, &row[n]);
+    }
+    for &d in cols {
+        slot[d as usize] = usize::MAX;
     }
 }
 
@@ -559,8 +642,11 @@ struct Level<const B: usize> {
     pt: Bsr<B>,
     rho: f64,
     ap: Structure,
-    /// When each row's second sweep may follow the first ([`Lag`]).
+    /// When each row's second sweep may follow the first ([`Lag`]), and each row of `A P` the
+    /// prolongator's rows.
     lag: Lag,
+    /// Where the Galerkin product's blocks go in the coarse matrix ([`galerkin_targets`]).
+    targets: Vec<Col>,
 }
 
 impl<const B: usize> Level<B> {
@@ -574,21 +660,21 @@ impl<const B: usize> Level<B> {
         null: &[Block<B>],
         omega: f64,
         coarse: &mut SymBsr<B>,
-        slot: &mut Vec<usize>,
+        scratch: &mut GalerkinScratch<B>,
     ) -> Result<Vec<Block<B>>, String> {
         inverse_diagonal(a, &mut self.dinv)?;
         let coarse_null = tentative(&self.aggregates, null, &mut self.pt)?;
-        // P = (I - w D^-1 A) P_t, each row as soon as its row of A P_t is summed (the pattern of
-        // A P_t contains P_t's: one block per row, in the aggregate's column).
-        let (pt, dinv, w) = (&self.pt, &self.dinv, omega / self.rho);
-        matmul_values(a, pt, &mut self.p, slot, |i, cols, vals| {
-            let (c0, t, d) = (pt.col[i], pt.val[i], dinv.block(i));
-            for (&c, v) in cols.iter().zip(vals) {
-                let m = (d * *v) * (-w);
-                *v = if c == c0 { t + m } else { m };
-            }
-        });
-        galerkin_values(a, &self.p, &self.ap, coarse, slot, &mut Vec::new());
+        let smoothing = (&self.pt, &self.dinv, omega / self.rho);
+        prolongator_and_galerkin(
+            a,
+            &self.lag,
+            smoothing,
+            &mut self.p,
+            &self.ap,
+            &self.targets,
+            coarse,
+            scratch,
+        );
         Ok(coarse_null)
     }
 }
@@ -619,7 +705,7 @@ impl<const B: usize> Amg<B> {
         let mut levels = Vec::new();
         let mut a = a;
         let mut null = null;
-        let mut slot = Vec::new();
+        let mut scratch = GalerkinScratch::default();
         while a.rows() > settings.coarse_blocks {
             let (agg, naggs) = aggregate(&a);
             if naggs * 10 > a.rows() * 9 {
@@ -641,6 +727,7 @@ impl<const B: usize> Amg<B> {
             let mut dinv = InverseDiagonal::default();
             inverse_diagonal(&a, &mut dinv)?;
             let rho = spectral_radius(&a, &dinv);
+            let targets = galerkin_targets(&p, &ap, &coarse);
             let mut level = Level {
                 a: SymBsr::default(),
                 dinv,
@@ -650,8 +737,9 @@ impl<const B: usize> Amg<B> {
                 rho,
                 ap,
                 lag: Lag::new(&a),
+                targets,
             };
-            null = level.compute(&a, &null, settings.omega, &mut coarse, &mut slot)?;
+            null = level.compute(&a, &null, settings.omega, &mut coarse, &mut scratch)?;
             level.a = a;
             levels.push(level);
             a = coarse;
@@ -736,14 +824,14 @@ impl<const B: usize> Amg<B> {
     fn recompute(&mut self, a: SymBsr<B>, null: Vec<Block<B>>) -> Result<SymBsr<B>, String> {
         let (mut a, mut null) = (a, null);
         let mut given = None;
-        let mut slot = Vec::new();
+        let mut scratch = GalerkinScratch::default();
         for l in 0..self.levels.len() {
             let mut next = match self.levels.get_mut(l + 1) {
                 Some(below) => std::mem::take(&mut below.a),
                 None => std::mem::take(&mut self.coarse_a),
             };
             let lev = &mut self.levels[l];
-            null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut slot)?;
+            null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut scratch)?;
             let previous = std::mem::replace(&mut lev.a, a);
             if l == 0 {
                 given = Some(previous);
