@@ -164,6 +164,18 @@ impl PoseGraph {
 
     /// Connected components (vertex indices), largest first.
     pub fn components(&self) -> Vec<Vec<usize>> {
+        let root = self.component_roots();
+        let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (v, &r) in root.iter().enumerate() {
+            groups.entry(r).or_default().push(v);
+        }
+        let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
+        comps.sort_by_key(|c| std::cmp::Reverse(c.len()));
+        comps
+    }
+
+    /// Per vertex, the smallest vertex index of its component (union-find over the edges).
+    fn component_roots(&self) -> Vec<usize> {
         let n = self.vertices.len();
         let mut parent: Vec<usize> = (0..n).collect();
         fn find(parent: &mut [usize], mut a: usize) -> usize {
@@ -179,14 +191,10 @@ impl PoseGraph {
                 parent[a.max(b)] = a.min(b);
             }
         }
-        let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
         for v in 0..n {
-            let r = find(&mut parent, v);
-            groups.entry(r).or_default().push(v);
+            parent[v] = find(&mut parent, v);
         }
-        let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
-        comps.sort_by_key(|c| std::cmp::Reverse(c.len()));
-        comps
+        parent
     }
 
     /// Checks that the graph is non-empty and connected; `file` names it in the error.
@@ -198,8 +206,10 @@ impl PoseGraph {
                 edges: self.edges.len(),
             });
         }
-        let comps = self.components();
-        if comps.len() > 1 {
+        // Connected when every vertex's root is vertex 0's (the components are listed only when
+        // not: at 10^6 poses that takes 0.1 s, and every solver checks).
+        if self.component_roots().iter().any(|&r| r != 0) {
+            let comps = self.components();
             let shown: Vec<String> = comps
                 .iter()
                 .take(5)
