@@ -726,7 +726,8 @@ impl<const B: usize> Amg<B> {
                 .map_err(|e| format!("AMG: the Galerkin product's pattern: {e}"))?;
             let mut dinv = InverseDiagonal::default();
             inverse_diagonal(&a, &mut dinv)?;
-            let rho = spectral_radius(&a, &dinv);
+            let lag = Lag::new(&a);
+            let rho = spectral_radius(&a, &lag, &dinv);
             let targets = galerkin_targets(&p, &ap, &coarse);
             let mut level = Level {
                 a: SymBsr::default(),
@@ -736,7 +737,7 @@ impl<const B: usize> Amg<B> {
                 pt,
                 rho,
                 ap,
-                lag: Lag::new(&a),
+                lag,
                 targets,
             };
             null = level.compute(&a, &null, settings.omega, &mut coarse, &mut scratch)?;
@@ -1077,6 +1078,7 @@ impl<const B: usize> InverseDiagonal<B> {
         }
     }
 
+    #[cfg(test)]
     fn len(&self) -> usize {
         self.packed.len() / Self::LEN
     }
@@ -1612,12 +1614,12 @@ impl Aggregates {
 }
 
 /// An estimate of the spectral radius of `D^-1 A` by power iteration, from above by a margin.
-fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &InverseDiagonal<B>) -> f64 {
+fn spectral_radius<const B: usize>(a: &SymBsr<B>, lag: &Lag, dinv: &InverseDiagonal<B>) -> f64 {
     let n = B * a.rows();
     let mut v: Vec<f64> = (0..n)
         .map(|k| 1.0 + ((k * 7919) % 13) as f64 / 13.0)
         .collect();
-    let mut w = vec![0.0; n];
+    let (mut w, mut sums) = (vec![0.0; n], vec![0.0; n]);
     let mut lambda = 1.0;
     // `||v||`; after the first step the norm of the last product, summed in its pass.
     let mut norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -1626,15 +1628,7 @@ fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &InverseDiagonal<B>) -> 
             break;
         }
         v.iter_mut().for_each(|x| *x /= norm);
-        // w = D^-1 A v and ||w||^2 in one pass (the squares summed in index order).
-        let mut sq = -0.0;
-        for i in 0..dinv.len() {
-            a.prefetch_mirrors(i + PREFETCH_AHEAD);
-            let y = dinv.block(i) * BlockVector::<B>::from(a.row_product(i, &v));
-            set::<B>(&mut w, i, &y);
-            sq = y.iter().fold(sq, |s, x| s + x * x);
-        }
-        lambda = f64::sqrt(sq);
+        lambda = f64::sqrt(scaled_product(a, lag, dinv, &v, &mut sums, &mut w));
         norm = lambda;
         std::mem::swap(&mut v, &mut w);
     }
@@ -1644,6 +1638,50 @@ fn spectral_radius<const B: usize>(a: &SymBsr<B>, dinv: &InverseDiagonal<B>) -> 
     } else {
         1.0
     }
+}
+
+/// `w = D^-1 A v`, returning `||w||^2` (the squares summed in row order), in one pass over the
+/// lower triangle (`sums` is scratch): row `i` sums its blocks left of and on the diagonal and
+/// pushes the mirror terms `A_ji v_i = A_ij^T v_i` to the earlier rows `j`, each of which is
+/// finished once every row pushing to it has passed ([`Lag`]). Bit for bit the row-by-row product
+/// [`SymBsr::row_product`], which gathers the mirror blocks: the same terms in the same order. At
+/// 10^6 poses the first build's 15 products take 0.68 s on the finest level and 0.31 s on level 1,
+/// against about 1.04 s and 0.39 s that way.
+fn scaled_product<const B: usize>(
+    a: &SymBsr<B>,
+    lag: &Lag,
+    dinv: &InverseDiagonal<B>,
+    v: &[f64],
+    sums: &mut [f64],
+    w: &mut [f64],
+) -> f64 {
+    let (n, mut k, mut sq) = (a.rows(), 0, -0.0);
+    for i in 0..n {
+        let vi: [f64; B] = std::array::from_fn(|c| v[B * i + c]);
+        let mut own = [0.0; B];
+        for (j, m) in a.lower.row(i) {
+            mul_add(&mut own, m, &v[B * j..B * j + B], 1.0);
+        }
+        mul_add(&mut own, &a.diag[i], &vi, 1.0);
+        sums[B * i..B * i + B].copy_from_slice(&own);
+        for (j, m) in a.lower.row(i) {
+            // As `mul_add` with `m^T`: column `c` of `m^T` is row `c` of `m`.
+            let s = &mut sums[B * j..B * j + B];
+            let m = m.as_slice();
+            for (c, &x) in vi.iter().enumerate() {
+                for (r, sr) in s.iter_mut().enumerate() {
+                    *sr += m[r * B + c] * x;
+                }
+            }
+        }
+        while k < n && lag.forward[k] as usize <= i {
+            let y = dinv.block(k) * BlockVector::<B>::from_column_slice(&sums[B * k..B * k + B]);
+            set::<B>(w, k, &y);
+            sq = y.iter().fold(sq, |s, x| s + x * x);
+            k += 1;
+        }
+    }
+    sq
 }
 
 #[cfg(test)]
@@ -2041,17 +2079,14 @@ mod tests {
         }
     }
 
-    #[test]
-    fn sweep_pairs_in_one_pass_are_the_two_sweeps_bit_for_bit() {
-        // A grid (bandwidth: one row of the grid) and the same with random long-range blocks, so
-        // that some rows wait long for the first sweep.
-        let mut rng = StdRng::seed_from_u64(31);
-        let grid_a = grid(12, &mut rng);
-        let n = grid_a.rows();
-        let mut diag = grid_a.diag.clone();
+    /// `a` with 40 random long-range SPD couplings added, so that some rows wait long for the
+    /// rows they need in the one-pass sweeps and products ([`Lag`]).
+    fn long_range(a: SymBsr<3>, rng: &mut StdRng) -> SymBsr<3> {
+        let n = a.rows();
+        let mut diag = a.diag.clone();
         let mut off: Vec<(usize, usize, Matrix3<f64>)> = (0..n)
             .flat_map(|i| {
-                let lower = &grid_a.lower;
+                let lower = &a.lower;
                 (lower.ptr[i]..lower.ptr[i + 1])
                     .map(move |k| (i, lower.col[k] as usize, lower.val[k]))
             })
@@ -2059,14 +2094,43 @@ mod tests {
         for _ in 0..40 {
             let (i, j) = (rng.random_range(0..n), rng.random_range(0..n));
             if i != j && !off.iter().any(|&(p, q, _)| (p, q) == (i.max(j), i.min(j))) {
-                let l = random_block(&mut rng);
+                let l = random_block(rng);
                 let w = l * l.transpose() + Matrix3::identity();
                 diag[i] += w;
                 diag[j] += w;
                 off.push((i.max(j), i.min(j), -w));
             }
         }
-        let long = SymBsr::symmetric(&diag, &off);
+        SymBsr::symmetric(&diag, &off)
+    }
+
+    #[test]
+    fn power_iteration_product_in_one_pass_is_the_row_product_bit_for_bit() {
+        let mut rng = StdRng::seed_from_u64(32);
+        for a in [grid(12, &mut rng), long_range(grid(9, &mut rng), &mut rng)] {
+            let mut dinv = InverseDiagonal::default();
+            inverse_diagonal(&a, &mut dinv).unwrap();
+            let m = 3 * a.rows();
+            let v: Vec<f64> = (0..m).map(|k| (0.3 * k as f64).cos()).collect();
+            let (mut w, mut sums) = (vec![f64::NAN; m], vec![f64::NAN; m]);
+            let sq = scaled_product(&a, &Lag::new(&a), &dinv, &v, &mut sums, &mut w);
+            let mut sq_rows = -0.0;
+            for i in 0..a.rows() {
+                let y = dinv.block(i) * BlockVector::<3>::from(a.row_product(i, &v));
+                assert_eq!(get::<3>(&w, i), y, "row {i}");
+                sq_rows = y.iter().fold(sq_rows, |s, x| s + x * x);
+            }
+            assert_eq!(sq, sq_rows);
+        }
+    }
+
+    #[test]
+    fn sweep_pairs_in_one_pass_are_the_two_sweeps_bit_for_bit() {
+        // A grid (bandwidth: one row of the grid) and the same with random long-range blocks, so
+        // that some rows wait long for the first sweep.
+        let mut rng = StdRng::seed_from_u64(31);
+        let grid_a = grid(12, &mut rng);
+        let long = long_range(grid_a.clone(), &mut rng);
         for a in [grid_a, long] {
             let mut dinv = InverseDiagonal::default();
             inverse_diagonal(&a, &mut dinv).unwrap();
