@@ -463,6 +463,8 @@ fn prolongator_and_galerkin<const B: usize>(
     p_slot.resize(p.cols.max(p_slot.len()), usize::MAX);
     ap_slot.resize(p.cols.max(ap_slot.len()), usize::MAX);
     out.clear();
+    // Row i of A P_t into row i of P: the pattern of A P_t contains P_t's (one block per row, in
+    // the aggregate's column c0).
     let mut smooth = |i: usize, cols: &[Col], vals: &mut [Block<B>]| {
         let (c0, t, d) = (pt.col[i], pt.val[i], dinv.block(i));
         for (&c, v) in cols.iter().zip(vals) {
