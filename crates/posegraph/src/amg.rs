@@ -1667,14 +1667,11 @@ fn scaled_product<const B: usize>(
         mul_add(&mut own, &a.diag[i], &vi, 1.0);
         sums[B * i..B * i + B].copy_from_slice(&own);
         for (j, m) in a.lower.row(i) {
-            // As `mul_add` with `m^T`: column `c` of `m^T` is row `c` of `m`.
-            let s = &mut sums[B * j..B * j + B];
-            let m = m.as_slice();
-            for (c, &x) in vi.iter().enumerate() {
-                for (r, sr) in s.iter_mut().enumerate() {
-                    *sr += m[r * B + c] * x;
-                }
-            }
+            // The mirror block as `row_product` applies it (`SymBsr::for_each_upper`).
+            let s: &mut [f64; B] = (&mut sums[B * j..B * j + B])
+                .try_into()
+                .expect("B values per row");
+            mul_add(s, &m.transpose(), &vi, 1.0);
         }
         while k < n && lag.forward[k] as usize <= i {
             let y = dinv.block(k) * BlockVector::<B>::from_column_slice(&sums[B * k..B * k + B]);
