@@ -25,7 +25,7 @@ type BlockVector<const B: usize> = SVector<f64, B>;
 type Col = u32;
 
 /// The pattern of a block-sparse matrix without its values: row pointers and sorted columns.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 struct Structure {
     ptr: Vec<usize>,
     col: Vec<Col>,
@@ -125,7 +125,7 @@ fn col_index(j: usize) -> Col {
 }
 
 /// A block-sparse matrix (block CSR) of `B x B` blocks.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Bsr<const B: usize> {
     rows: usize,
     cols: usize,
@@ -779,24 +779,35 @@ impl<const B: usize> Amg<B> {
     }
 
     /// [`Amg::rebuild`] with the finest matrix's new values written by `fill` into the hierarchy's
-    /// own (which `fill` finds holding the previous values; [`SymBsr`]'s methods change values only),
-    /// so no second matrix of the finest pattern is kept (at 10^6 poses 360 MB). After an error the
-    /// hierarchy must not be used.
+    /// own (which `fill` finds holding the previous values; it may also swap in a matrix of the
+    /// same pattern). After an error the hierarchy must not be used, but the finest matrix is
+    /// still the one `fill` left ([`Amg::into_matrix`]).
     pub fn rebuild_in_place(
         &mut self,
         fill: impl FnOnce(&mut SymBsr<B>),
         null: Vec<Block<B>>,
     ) -> Result<(), String> {
-        if null.len() != self.matrix().rows() {
-            return Err("one near-null-space block per row of the matrix".into());
-        }
-        let fine = match self.levels.first_mut() {
-            Some(l) => &mut l.a,
-            None => &mut self.coarse_a,
-        };
+        let fine = self.finest_mut();
         let mut a = std::mem::take(fine);
         fill(&mut a);
+        if null.len() != a.rows() {
+            *fine = a;
+            return Err("one near-null-space block per row of the matrix".into());
+        }
         self.recompute(a, null).map(drop)
+    }
+
+    fn finest_mut(&mut self) -> &mut SymBsr<B> {
+        match self.levels.first_mut() {
+            Some(l) => &mut l.a,
+            None => &mut self.coarse_a,
+        }
+    }
+
+    /// The finest matrix, taking the hierarchy apart: after a failed [`Amg::rebuild_in_place`] or
+    /// [`Amg::refresh_finest`], the one their `fill` left.
+    pub fn into_matrix(mut self) -> SymBsr<B> {
+        std::mem::take(self.finest_mut())
     }
 
     /// Refills the finest matrix by `fill` (as [`Amg::rebuild_in_place`]) and recomputes only its
@@ -823,7 +834,7 @@ impl<const B: usize> Amg<B> {
     }
 
     /// The values of every level for the finest matrix `a` (of the hierarchy's pattern); returns
-    /// the previous finest matrix.
+    /// the previous finest matrix. On an error `a` is the finest matrix.
     fn recompute(&mut self, a: SymBsr<B>, null: Vec<Block<B>>) -> Result<SymBsr<B>, String> {
         let (mut a, mut null) = (a, null);
         let mut given = None;
@@ -834,15 +845,17 @@ impl<const B: usize> Amg<B> {
                 None => std::mem::take(&mut self.coarse_a),
             };
             let lev = &mut self.levels[l];
-            null = lev.compute(&a, &null, self.settings.omega, &mut next, &mut scratch)?;
+            let computed = lev.compute(&a, &null, self.settings.omega, &mut next, &mut scratch);
             let previous = std::mem::replace(&mut lev.a, a);
+            null = computed?;
             if l == 0 {
                 given = Some(previous);
             }
             a = next;
         }
-        self.coarse = dense_cholesky(&a)?;
+        let coarse = dense_cholesky(&a);
         let previous = std::mem::replace(&mut self.coarse_a, a);
+        self.coarse = coarse?;
         Ok(given.unwrap_or(previous))
     }
 
@@ -2406,6 +2419,38 @@ mod tests {
                 .rebuild_in_place(|_| {}, null[1..].to_vec())
                 .is_err()
         );
+    }
+
+    #[test]
+    fn a_failed_refill_leaves_the_filled_matrix() {
+        // The caller swaps its matrix in and takes it back after a failure ([`Amg::into_matrix`]).
+        // An indefinite diagonal block fails the finest level (side 20) or the dense coarsest
+        // matrix of a grid too small for levels (side 3); stronger couplings (off-diagonal blocks
+        // times 4, diagonal blocks still SPD) make the matrix indefinite, which fails below the
+        // finest level.
+        let mut rng = StdRng::seed_from_u64(9);
+        for (side, coupling) in [(3, 1.0), (20, 1.0), (20, 4.0)] {
+            let a = grid(side, &mut rng);
+            let null = vec![Matrix3::identity(); a.rows()];
+            let mut bad = scaled(&a, |_| 1.0, |_, _| coupling);
+            if coupling == 1.0 {
+                bad.diag[side + 1] = -Matrix3::identity();
+            }
+            let fresh = || Amg::new(a.clone(), null.clone(), AmgSettings::default()).unwrap();
+            let swap_in = |m: &mut SymBsr<3>| *m = bad.clone();
+            let mut h = fresh();
+            assert!(h.rebuild_in_place(swap_in, null.clone()).is_err());
+            assert!(same_values(&h.into_matrix(), &bad), "rebuild, {side}");
+            let mut h = fresh();
+            assert!(h.rebuild_in_place(swap_in, null[1..].to_vec()).is_err());
+            assert!(same_values(&h.into_matrix(), &bad), "null space, {side}");
+            if coupling == 1.0 {
+                // A refresh recomputes only the finest smoother (or the dense factor).
+                let mut h = fresh();
+                assert!(h.refresh_finest(swap_in).is_err());
+                assert!(same_values(&h.into_matrix(), &bad), "refresh, {side}");
+            }
+        }
     }
 
     #[test]

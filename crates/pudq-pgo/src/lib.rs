@@ -212,12 +212,18 @@ pub struct PudqPgo {
     amg_rotations: Vec<[f64; 2]>,
 }
 
-/// What the model at one point keeps: the tangent-basis Jacobians of every edge and, for the
-/// multigrid, the near-null space (the global rigid motions in each free vertex's tangent basis).
+/// What the model at one point keeps: the tangent-basis Jacobians of every edge or, for the
+/// multigrid, the Gauss-Newton matrix they make, assembled as they are computed, and the near-null
+/// space (the global rigid motions in each free vertex's tangent basis).
 #[derive(Default)]
 struct Linearization {
     jac_i: Vec<Matrix3<f64>>,
     jac_j: Vec<Matrix3<f64>>,
+    /// With the multigrid, the Gauss-Newton matrix (eqs. 119-121), on the pattern of
+    /// [`PudqPgo::amg_slots`], instead of the Jacobians: at 10^6 poses no 290 MB of Jacobians are
+    /// written and read back to assemble it. Once a hierarchy takes it ([`PudqPgo::build_amg`]),
+    /// this holds the hierarchy's previous matrix, a buffer for the next point.
+    gauss_newton: Option<SymBsr<3>>,
     rigid: Vec<Matrix3<f64>>,
     /// The rotation part `(x0, x1) = (cos, sin)` of each vertex's half angle (multigrid only).
     rotations: Vec<[f64; 2]>,
@@ -418,6 +424,14 @@ impl PudqPgo {
 
     /// [`PudqPgo::linearize_into`] the problem's own linearization.
     fn linearize_in_place(&mut self, x: &[Pudq], grad: &mut [f64]) -> f64 {
+        if self.preconditioner == Preconditioner::Amg && self.amg_slots.is_none() {
+            let (a, edge) = SymBsr::edge_pattern(
+                self.num_free,
+                (self.edges.iter()).map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
+            );
+            self.amg_slots = Some(AmgSlots::new(a.lower_blocks(), edge));
+            self.lin.gauss_newton = Some(a);
+        }
         let mut lin = std::mem::take(&mut self.lin);
         let f = self.linearize_into(x, grad, &mut lin);
         self.lin = lin;
@@ -425,12 +439,18 @@ impl PudqPgo {
     }
 
     /// The cost at `x` (the same sum as [`rtr::Problem::cost`], bit for bit), its gradient into
-    /// `grad`, and the Jacobians (and rigid motions) into `lin`, reusing its allocations.
+    /// `grad`, and the Jacobians or the multigrid's Gauss-Newton matrix (and rigid motions) into
+    /// `lin`, reusing its allocations.
     fn linearize_into(&self, x: &[Pudq], grad: &mut [f64], lin: &mut Linearization) -> f64 {
         grad.iter_mut().for_each(|g| *g = 0.0);
         let m = self.edges.len();
-        lin.jac_i.resize(m, Matrix3::zeros());
-        lin.jac_j.resize(m, Matrix3::zeros());
+        let mut assembled = lin.gauss_newton.as_mut().zip(self.amg_slots.as_ref());
+        if let Some((a, _)) = assembled.as_mut() {
+            a.clear_diagonal();
+        } else {
+            lin.jac_i.resize(m, Matrix3::zeros());
+            lin.jac_j.resize(m, Matrix3::zeros());
+        }
         let mut f = rtr::CompensatedSum::default();
         for (k, e) in self.edges.iter().enumerate() {
             let (r, ja, jb) = Self::edge_linearization(e, x);
@@ -439,8 +459,15 @@ impl PudqPgo {
             // Riemannian gradient (eqs. 92, 94-95) in the tangent basis.
             add3(grad, self.tangent_index(e.i), &(ja.transpose() * w));
             add3(grad, self.tangent_index(e.j), &(jb.transpose() * w));
-            lin.jac_i[k] = ja;
-            lin.jac_j[k] = jb;
+            match assembled.as_mut() {
+                Some((a, slots)) => self.edge_gauss_newton(k, e, &ja, &jb, &mut |at, block| {
+                    add_to_amg_matrix(a, slots, at, block)
+                }),
+                None => {
+                    lin.jac_i[k] = ja;
+                    lin.jac_j[k] = jb;
+                }
+            }
         }
         lin.rigid.clear();
         lin.rotations.clear();
@@ -456,6 +483,28 @@ impl PudqPgo {
             );
         }
         f.value()
+    }
+}
+
+/// Adds an edge's Gauss-Newton `block` to the multigrid's matrix `a`, whose diagonal was cleared
+/// before the first edge: each edge block is set at its slot's first write (as `0 + block`, what
+/// clearing and adding gives), a pass over the matrix fewer than clearing it (at 10^6 poses 150 MB).
+fn add_to_amg_matrix(
+    a: &mut SymBsr<3>,
+    slots: &AmgSlots,
+    at: GaussNewtonBlock,
+    block: &Matrix3<f64>,
+) {
+    match at {
+        GaussNewtonBlock::Diagonal(f) => a.add_diagonal(f, block),
+        GaussNewtonBlock::Edge(k) => {
+            let slot = slots.edge[k].expect("an edge between free vertices");
+            if slots.first[k] {
+                a.set_pair(slot, &(Matrix3::zeros() + block));
+            } else {
+                a.add_pair(slot, block);
+            }
+        }
     }
 }
 
@@ -553,17 +602,11 @@ impl rtr::Problem for PudqPgo {
     }
 
     fn hess_vec(&self, v: &[f64], out: &mut [f64]) {
-        // The multigrid's finest level holds this point's Gauss-Newton matrix (eqs. 119-121)
-        // assembled: one pass over its stored blocks reads 216 MB at 10^6 poses, where the
-        // matrix-free product reads every edge's Jacobians and weight, 430 MB (in one process
-        // 33.6 against 65.9 ms).
-        if let (Preconditioner::Amg, Some(h), true, false) = (
-            self.preconditioner,
-            &self.amg,
-            self.amg_fine_current,
-            self.displaced,
-        ) {
-            return h.matrix().mul_vec_symmetric(v, out);
+        // With the multigrid the Gauss-Newton matrix (eqs. 119-121) is assembled: one pass over
+        // its stored blocks reads 216 MB at 10^6 poses, where the matrix-free product reads every
+        // edge's Jacobians and weight, 430 MB (in one process 33.6 against 65.9 ms).
+        if let Some(a) = self.amg_model_matrix() {
+            return a.mul_vec_symmetric(v, out);
         }
         // Riemannian Gauss-Newton operator (eqs. 119-121), matrix-free.
         out.iter_mut().for_each(|o| *o = 0.0);
@@ -609,6 +652,9 @@ impl rtr::Problem for PudqPgo {
 impl PudqPgo {
     /// The 3x3 diagonal blocks of the Gauss-Newton matrix, per free vertex.
     fn diagonal_blocks(&self) -> Vec<Matrix3<f64>> {
+        if let Some(a) = self.amg_model_matrix() {
+            return (0..self.num_free).map(|f| *a.diagonal(f)).collect();
+        }
         let mut d = vec![Matrix3::zeros(); self.num_free];
         self.gauss_newton_blocks(|at, m| {
             if let GaussNewtonBlock::Diagonal(f) = at {
@@ -637,18 +683,31 @@ impl PudqPgo {
     fn gauss_newton_blocks(&self, mut add: impl FnMut(GaussNewtonBlock, &Matrix3<f64>)) {
         for (k, e) in self.edges.iter().enumerate() {
             let (ja, jb) = (&self.lin.jac_i[k], &self.lin.jac_j[k]);
-            let oa = e.omega * ja;
-            let ob = e.omega * jb;
-            let (fi, fj) = (self.free[e.i], self.free[e.j]);
-            if let Some(f) = fi {
-                add(GaussNewtonBlock::Diagonal(f), &(ja.transpose() * oa));
-            }
-            if let Some(f) = fj {
-                add(GaussNewtonBlock::Diagonal(f), &(jb.transpose() * ob));
-            }
-            if fi.is_some() && fj.is_some() {
-                add(GaussNewtonBlock::Edge(k), &(ja.transpose() * ob));
-            }
+            self.edge_gauss_newton(k, e, ja, jb, &mut add);
+        }
+    }
+
+    /// [`PudqPgo::gauss_newton_blocks`] of edge `k`, `e`, from its Jacobians.
+    #[inline(always)]
+    fn edge_gauss_newton(
+        &self,
+        k: usize,
+        e: &EdgeData,
+        ja: &Matrix3<f64>,
+        jb: &Matrix3<f64>,
+        add: &mut impl FnMut(GaussNewtonBlock, &Matrix3<f64>),
+    ) {
+        let oa = e.omega * ja;
+        let ob = e.omega * jb;
+        let (fi, fj) = (self.free[e.i], self.free[e.j]);
+        if let Some(f) = fi {
+            add(GaussNewtonBlock::Diagonal(f), &(ja.transpose() * oa));
+        }
+        if let Some(f) = fj {
+            add(GaussNewtonBlock::Diagonal(f), &(jb.transpose() * ob));
+        }
+        if fi.is_some() && fj.is_some() {
+            add(GaussNewtonBlock::Edge(k), &(ja.transpose() * ob));
         }
     }
 
@@ -667,46 +726,40 @@ impl PudqPgo {
         let unmoved = self.amg_rotations.len() == self.lin.rotations.len()
             && (self.amg_rotations.iter().zip(&self.lin.rotations))
                 .all(|(a, b)| (a[0] * b[1] - a[1] * b[0]).abs() <= half);
-        // A failed refresh leaves a fresh hierarchy to be made below (its structure too).
-        if unmoved
-            && let (Some(mut h), Some(slots)) = (self.amg.take(), self.amg_slots.take())
-            && h.refresh_finest(|a| self.fill_amg_matrix(a, &slots))
-                .is_ok()
-        {
-            (self.amg, self.amg_slots) = (Some(h), Some(slots));
-            self.amg_fine_current = true;
-            return;
+        // The linearization's matrix is swapped into the hierarchy, whose previous finest matrix
+        // becomes the buffer for the next point. After a failure the hierarchy gives it back
+        // (a failed refresh leaves a fresh hierarchy to be made below).
+        let gauss_newton = self.lin.gauss_newton.as_mut().expect("linearized");
+        let take_current = |a: &mut SymBsr<3>| std::mem::swap(a, gauss_newton);
+        if unmoved && let Some(mut h) = self.amg.take() {
+            if h.refresh_finest(take_current).is_ok() {
+                self.amg = Some(h);
+                self.amg_fine_current = true;
+                return;
+            }
+            self.lin.gauss_newton = Some(h.into_matrix());
         }
         self.factorizations += 1;
         self.factor_current = true;
         self.amg_fine_current = true;
         self.amg_rotations.clone_from(&self.lin.rotations);
         let rigid = std::mem::take(&mut self.lin.rigid);
-        let built = match (self.amg.take(), self.amg_slots.take()) {
-            // The new values are written into the hierarchy's own finest matrix.
-            (Some(mut h), Some(slots)) => {
-                let rebuilt = h.rebuild_in_place(|a| self.fill_amg_matrix(a, &slots), rigid);
-                rebuilt.map(|()| (h, slots))
-            }
-            _ => {
-                let (mut a, edge) = SymBsr::edge_pattern(
-                    self.num_free,
-                    self.edges
-                        .iter()
-                        .map(|e| Some((self.free[e.i]?, self.free[e.j]?))),
-                );
-                let slots = AmgSlots::new(a.lower_blocks(), edge);
-                self.fill_amg_matrix(&mut a, &slots);
-                Amg::new(a, rigid, self.amg_settings).map(|h| (h, slots))
-            }
+        let gauss_newton = self.lin.gauss_newton.as_mut().expect("linearized");
+        let built = match self.amg.take() {
+            Some(mut h) => match h.rebuild_in_place(|a| std::mem::swap(a, gauss_newton), rigid) {
+                Ok(()) => Ok(h),
+                Err(e) => {
+                    self.lin.gauss_newton = Some(h.into_matrix());
+                    Err(e)
+                }
+            },
+            None => Amg::new(gauss_newton.clone(), rigid, self.amg_settings),
         };
         match built {
-            Ok((h, slots)) => {
-                self.amg = Some(h);
-                self.amg_slots = Some(slots);
-            }
+            Ok(h) => self.amg = Some(h),
             Err(_) => {
-                // The pattern and hierarchy are made again next time.
+                // The hierarchy is made again next time; until then the products are by the
+                // linearization's matrix.
                 self.amg = None;
                 self.cholesky_failures += 1;
                 self.build_jacobi();
@@ -714,25 +767,13 @@ impl PudqPgo {
         }
     }
 
-    /// The Gauss-Newton matrix at the current point into `a`, of the pattern whose slots are
-    /// `slots`.
-    fn fill_amg_matrix(&self, a: &mut SymBsr<3>, slots: &AmgSlots) {
-        // Every block is a diagonal one or some edge's: clearing the diagonal and setting each
-        // edge's block at its first write (as `0 + block`, what clearing and adding gives) is a
-        // pass over the matrix fewer (at 10^6 poses 150 MB).
-        let zero = Matrix3::zeros();
-        a.clear_diagonal();
-        self.gauss_newton_blocks(|at, block| match at {
-            GaussNewtonBlock::Diagonal(f) => a.add_diagonal(f, block),
-            GaussNewtonBlock::Edge(k) => {
-                let slot = slots.edge[k].expect("an edge between free vertices");
-                if slots.first[k] {
-                    a.set_pair(slot, &(zero + block));
-                } else {
-                    a.add_pair(slot, block);
-                }
-            }
-        });
+    /// The current model's Gauss-Newton matrix with the multigrid: the hierarchy's finest while it
+    /// is this point's, else the linearization's.
+    fn amg_model_matrix(&self) -> Option<&SymBsr<3>> {
+        match &self.amg {
+            Some(h) if self.amg_fine_current && !self.displaced => Some(h.matrix()),
+            _ => self.lin.gauss_newton.as_ref(),
+        }
     }
 
     /// The factorization is lagged once the iterates settle: while the last subproblem ended inside

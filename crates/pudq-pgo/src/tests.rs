@@ -18,8 +18,33 @@ fn random_tangent(n: usize, rng: &mut StdRng) -> Vec<f64> {
     (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
 }
 
+/// The Gauss-Newton product `H v` at `x` edge by edge (eqs. 119-121), from the Jacobians.
+fn matrix_free_product(p: &PudqPgo, x: &[Pudq], v: &[f64]) -> Vec<f64> {
+    let mut hv = vec![0.0; v.len()];
+    for e in &p.edges {
+        let (_, ja, jb) = PudqPgo::edge_linearization(e, x);
+        let (ti, tj) = (p.tangent_index(e.i), p.tangent_index(e.j));
+        let w = e.omega * (ja * get3(v, ti) + jb * get3(v, tj));
+        add3(&mut hv, ti, &(ja.transpose() * w));
+        add3(&mut hv, tj, &(jb.transpose() * w));
+    }
+    hv
+}
+
 fn check_gradient_and_gauss_newton(graph: &PoseGraph, init: &[Pose2], info: InformationModel) {
-    let mut p = PudqPgo::new(graph, info, Preconditioner::Cholesky).unwrap();
+    // The multigrid's Hessian products are by the matrix the linearization assembles.
+    for pre in [Preconditioner::Cholesky, Preconditioner::Amg] {
+        check_gradient_and_gauss_newton_with(graph, init, info, pre);
+    }
+}
+
+fn check_gradient_and_gauss_newton_with(
+    graph: &PoseGraph,
+    init: &[Pose2],
+    info: InformationModel,
+    pre: Preconditioner,
+) {
+    let mut p = PudqPgo::new(graph, info, pre).unwrap();
     let x: Vec<Pudq> = init.iter().map(Pudq::from_pose).collect();
     let n = p.tangent_len();
     let mut g = vec![0.0; n];
@@ -83,13 +108,15 @@ fn check_gradient_and_gauss_newton(graph: &PoseGraph, init: &[Pose2], info: Info
         assert!((dot(&w, &hu) - an).abs() <= 1e-10 * an.abs().max(1.0));
         assert!(dot(&u, &hu) >= 0.0);
         // The Cholesky preconditioner inverts the assembled Gauss-Newton matrix: P H u = u.
-        let mut phu = vec![0.0; n];
-        p.precondition(&hu, &mut phu);
-        for k in 0..n {
-            assert!(
-                (phu[k] - u[k]).abs() < 1e-7 * (1.0 + u[k].abs()),
-                "P H u = u at {k}"
-            );
+        if pre == Preconditioner::Cholesky {
+            let mut phu = vec![0.0; n];
+            p.precondition(&hu, &mut phu);
+            for k in 0..n {
+                assert!(
+                    (phu[k] - u[k]).abs() < 1e-7 * (1.0 + u[k].abs()),
+                    "P H u = u at {k}"
+                );
+            }
         }
     }
     assert_eq!(p.cholesky_failures, 0);
@@ -269,7 +296,8 @@ fn rigid_motions_leave_every_residual_unchanged() {
     assert_eq!(p.lin.rigid.len(), p.num_free);
     for (k, e) in p.edges.iter().enumerate() {
         if let (Some(a), Some(b)) = (p.free[e.i], p.free[e.j]) {
-            let u = p.lin.jac_i[k] * p.lin.rigid[a] + p.lin.jac_j[k] * p.lin.rigid[b];
+            let (_, ja, jb) = PudqPgo::edge_linearization(e, &x);
+            let u = ja * p.lin.rigid[a] + jb * p.lin.rigid[b];
             assert!(u.abs().max() < 1e-12, "edge {k}: {u}");
         }
     }
@@ -407,7 +435,16 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
         let rigid_y = p.lin.rigid.clone();
         let fx = p.linearize(&x, &mut gx);
         p.hess_vec(&v, &mut hx);
-        let jacobians_x = (p.lin.jac_i.clone(), p.lin.jac_j.clone());
+        // The model at x: the Jacobians, or with the multigrid the Gauss-Newton matrix.
+        let model = |p: &PudqPgo| {
+            (
+                p.lin.jac_i.clone(),
+                p.lin.jac_j.clone(),
+                p.amg_model_matrix().cloned(),
+            )
+        };
+        let model_x = model(&p);
+        assert_eq!(model_x.2.is_some(), pre == Preconditioner::Amg);
         assert_eq!(fx.to_bits(), p.cost(&x).to_bits());
         assert_eq!(fy.to_bits(), p.cost(&y).to_bits());
         for accept in [false, true] {
@@ -424,19 +461,13 @@ fn a_rejected_trial_restores_the_model_and_an_accepted_one_makes_it_current() {
             } else {
                 p.step_rejected(&x);
                 assert!(
-                    p.lin.jac_i == jacobians_x.0 && p.lin.jac_j == jacobians_x.1,
+                    model(&p) == model_x,
                     "a rejected trial left another model than the current point's"
                 );
                 // With the multigrid the rejection computes x's hierarchy, whose finest matrix
-                // then gives the products: the same matrix, summed in another order.
+                // (the linearization's, swapped in) then gives the products.
                 p.hess_vec(&v, &mut h);
-                let scale = hx.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                for (a, b) in h.iter().zip(&hx) {
-                    assert!((a - b).abs() <= 1e-13 * scale, "{a} vs {b}");
-                }
-                if pre == Preconditioner::Cholesky {
-                    assert_eq!(h, hx);
-                }
+                assert_eq!(h, hx);
             }
         }
     }
@@ -470,12 +501,10 @@ fn the_multigrid_is_kept_only_while_no_pose_has_rotated() {
     let n = p.tangent_len();
     let mut rng = StdRng::seed_from_u64(3);
     let (v, w) = (random_tangent(n, &mut rng), random_tangent(n, &mut rng));
-    let (mut assembled, mut free) = (vec![0.0; n], vec![0.0; n]);
+    let mut assembled = vec![0.0; n];
     assert!(p.amg_fine_current && !p.factor_current);
     p.hess_vec(&v, &mut assembled);
-    p.amg_fine_current = false;
-    p.hess_vec(&v, &mut free);
-    p.amg_fine_current = true;
+    let free = matrix_free_product(&p, &moved, &v);
     let scale = free.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     assert!(scale > 0.0);
     for (a, b) in assembled.iter().zip(&free) {
@@ -533,8 +562,8 @@ fn the_multigrid_matrix_is_the_gauss_newton_operator_with_parallel_edges() {
         p.prepare_model();
         let a = p.amg.as_ref().expect("a hierarchy").matrix();
         let v = random_tangent(p.tangent_len(), &mut rng);
-        let (mut hv, mut av) = (vec![0.0; v.len()], vec![0.0; v.len()]);
-        p.hess_vec(&v, &mut hv);
+        let hv = matrix_free_product(&p, point, &v);
+        let mut av = vec![0.0; v.len()];
         a.mul_vec(&v, &mut av);
         let scale = hv.iter().map(|h| h.abs()).fold(0.0, f64::max);
         let err = hv

@@ -22,7 +22,7 @@ pub type EdgeSlots = Vec<Option<Slot>>;
 
 /// A symmetric block-sparse matrix of `B x B` blocks: every diagonal block, and the strict lower
 /// triangle in block CSR (rows sorted by column).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct SymBsr<const B: usize> {
     pub(super) diag: Vec<Block<B>>,
     pub(super) lower: Bsr<B>,
@@ -162,6 +162,12 @@ impl<const B: usize> SymBsr<B> {
     /// Sets the diagonal blocks to zero.
     pub fn clear_diagonal(&mut self) {
         self.diag.iter_mut().for_each(|v| *v = Block::<B>::zeros());
+    }
+
+    /// Diagonal block `i`.
+    #[inline]
+    pub fn diagonal(&self, i: usize) -> &Block<B> {
+        &self.diag[i]
     }
 
     /// Adds `m` to diagonal block `i`.
