@@ -2117,6 +2117,22 @@ mod tests {
     }
 
     #[test]
+    fn the_one_pass_product_returns_the_dot_product_bit_for_bit() {
+        // Rows complete at their last column right of the diagonal, long after their visit when
+        // a block reaches far: each is added then, in index order, as the separate dot product.
+        let mut rng = StdRng::seed_from_u64(33);
+        let a = long_range(grid(9, &mut rng), &mut rng);
+        let n = 3 * a.rows();
+        let x: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut y, mut y_dot) = (vec![0.0; n], vec![f64::NAN; n]);
+        a.mul_vec_symmetric(&x, &mut y);
+        let xy = a.mul_vec_symmetric_dot(&x, &mut y_dot);
+        assert_eq!(y, y_dot);
+        let separate: f64 = x.iter().zip(&y).map(|(p, q)| p * q).sum();
+        assert_eq!(xy.to_bits(), separate.to_bits());
+    }
+
+    #[test]
     fn power_iteration_product_in_one_pass_is_the_row_product_bit_for_bit() {
         let mut rng = StdRng::seed_from_u64(32);
         for a in [grid(12, &mut rng), long_range(grid(9, &mut rng), &mut rng)] {

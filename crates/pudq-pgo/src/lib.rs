@@ -620,6 +620,16 @@ impl rtr::Problem for PudqPgo {
         }
     }
 
+    fn hess_vec_dot(&self, v: &[f64], out: &mut [f64]) -> f64 {
+        match self.amg_model_matrix() {
+            Some(a) => a.mul_vec_symmetric_dot(v, out),
+            None => {
+                self.hess_vec(v, out);
+                rtr::dot(v, out)
+            }
+        }
+    }
+
     fn precondition(&self, r: &[f64], out: &mut [f64]) {
         match (&self.preconditioner, &self.factor, &self.amg) {
             (Preconditioner::Cholesky, Some(f), _) if f.is_valid() => {

@@ -71,6 +71,13 @@ pub trait Problem {
     /// `out = H v`, the (approximate) Hessian at the last linearized point applied to `v`.
     fn hess_vec(&self, v: &[f64], out: &mut [f64]);
 
+    /// [`Problem::hess_vec`], returning `<v, H v>` summed in index order (a problem may fuse the
+    /// two passes, bit for bit). Default: the product, then the dot product.
+    fn hess_vec_dot(&self, v: &[f64], out: &mut [f64]) -> f64 {
+        self.hess_vec(v, out);
+        dot(v, out)
+    }
+
     /// `out = P r`, a symmetric positive definite approximation of `H^-1` (default: identity).
     fn precondition(&self, r: &[f64], out: &mut [f64]) {
         out.copy_from_slice(r);
@@ -517,7 +524,8 @@ impl std::iter::Sum<f64> for CompensatedSum {
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+/// `a . b`, summed in index order (the tCG's dot products).
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
@@ -590,8 +598,7 @@ impl Tcg {
         };
         let r2 = radius * radius;
         for j in 1..=max_inner {
-            problem.hess_vec(&self.delta, &mut self.hdelta);
-            let d_hd = dot(&self.delta, &self.hdelta);
+            let d_hd = problem.hess_vec_dot(&self.delta, &mut self.hdelta);
             let alpha = z_r / d_hd;
             let e_pe_new = e_pe + 2.0 * alpha * e_pd + alpha * alpha * d_pd;
             if d_hd <= 0.0 || e_pe_new >= r2 || !alpha.is_finite() {
@@ -609,14 +616,16 @@ impl Tcg {
                 return (stop, j);
             }
             // The new eta and H eta go into the spare buffers (the current ones are kept in case
-            // the model increases), with the model's two dot products in the same pass: one pass
-            // over the vectors where copies, updates and dots took five (at 10^6 poses each pass
-            // is 24 MB). Every term and sum is the separate loops' in their order.
+            // the model increases), with the model's two dot products and the residual's update
+            // and norm in the same pass: one pass over the vectors where copies, updates and dots
+            // took six (at 10^6 poses each pass is 24 MB; the residual is not used once the model
+            // increases). Every term and sum is the separate loops' in their order.
             let n = self.eta.len();
             let (eta, delta, grad) = (&self.eta[..n], &self.delta[..n], &grad[..n]);
             let (heta, hdelta) = (&self.heta[..n], &self.hdelta[..n]);
             let (eta_new, heta_new) = (&mut self.eta_prev[..n], &mut self.heta_prev[..n]);
-            let (mut e_g, mut e_he) = (-0.0, -0.0);
+            let r = &mut self.r[..n];
+            let (mut e_g, mut e_he, mut r_r) = (-0.0, -0.0, -0.0);
             for k in 0..n {
                 let e = eta[k] + alpha * delta[k];
                 let he = heta[k] + alpha * hdelta[k];
@@ -624,6 +633,8 @@ impl Tcg {
                 heta_new[k] = he;
                 e_g += e * grad[k];
                 e_he += e * he;
+                r[k] += alpha * hdelta[k];
+                r_r += r[k] * r[k];
             }
             std::mem::swap(&mut self.eta, &mut self.eta_prev);
             std::mem::swap(&mut self.heta, &mut self.heta_prev);
@@ -638,11 +649,6 @@ impl Tcg {
                 return (TcgStop::ModelIncreased, j);
             }
             model = new_model;
-            let mut r_r = -0.0;
-            for (r, h) in self.r.iter_mut().zip(&self.hdelta) {
-                *r += alpha * h;
-                r_r += *r * *r;
-            }
             let r_norm = f64::sqrt(r_r);
             if r_norm <= target {
                 let stop = if target < paper_target {

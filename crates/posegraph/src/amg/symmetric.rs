@@ -302,6 +302,46 @@ impl<const B: usize> SymBsr<B> {
     /// to the earlier row `j`. The matrix is read once, where [`SymBsr::mul_vec`] also gathers
     /// the mirrors (at 10^6 poses 216 against 360 MB per product); the sums are in another order.
     pub fn mul_vec_symmetric(&self, x: &[f64], y: &mut [f64]) {
+        self.mul_vec_symmetric_visiting(x, y, |_, _| {});
+    }
+
+    /// [`SymBsr::mul_vec_symmetric`], returning `x . y` summed in index order, as a separate dot
+    /// product would, without its pass over both vectors: row `k` of `y` is complete once the
+    /// last row with a block in column `k` (its last column right of the diagonal) has been
+    /// visited, and is added then, still in cache.
+    pub fn mul_vec_symmetric_dot(&self, x: &[f64], y: &mut [f64]) -> f64 {
+        let (mut xy, mut next) = (-0.0, 0);
+        let mut add_complete = |upto: usize, y: &[f64]| {
+            while next < self.rows() && self.last_column(next) <= upto {
+                for c in B * next..B * next + B {
+                    xy += x[c] * y[c];
+                }
+                next += 1;
+            }
+        };
+        self.mul_vec_symmetric_visiting(x, y, &mut add_complete);
+        xy
+    }
+
+    /// The largest column of row `i`.
+    #[inline(always)]
+    fn last_column(&self, i: usize) -> usize {
+        let end = self.upper.ptr[i + 1];
+        if end > self.upper.ptr[i] {
+            self.upper.col[end - 1] as usize
+        } else {
+            i
+        }
+    }
+
+    /// The pass of [`SymBsr::mul_vec_symmetric`], calling `visited(i, y)` after row `i`.
+    #[inline(always)]
+    fn mul_vec_symmetric_visiting(
+        &self,
+        x: &[f64],
+        y: &mut [f64],
+        mut visited: impl FnMut(usize, &[f64]),
+    ) {
         let l = &self.lower;
         for i in 0..self.rows() {
             let xi: [f64; B] = std::array::from_fn(|c| x[B * i + c]);
@@ -314,6 +354,7 @@ impl<const B: usize> SymBsr<B> {
             }
             // Rows after `i` add their mirrors' terms to it later.
             y[B * i..B * i + B].copy_from_slice(&s);
+            visited(i, y);
         }
     }
 
