@@ -380,7 +380,7 @@ fn run_in(
     };
     if let Some(m) = method {
         let poses = posegraph::initialize(graph, m, 0).map_err(|e| e.to_string())?;
-        posegraph::write_g2o(&graph.with_poses(&poses), &init_path).map_err(|e| e.to_string())?;
+        posegraph::write_g2o_with_poses(graph, &poses, &init_path).map_err(|e| e.to_string())?;
     }
     let init_s = t.elapsed().as_secs_f64();
     let output = work.join("output.g2o");

@@ -40,7 +40,7 @@ pub(crate) fn run(a: InitArgs) -> CmdResult {
     let poses = posegraph::initialize(&g, a.method, a.seed)?;
     let time_s = t.elapsed().as_secs_f64();
     progress.done();
-    posegraph::write_g2o(&g.with_poses(&poses), &a.output)?;
+    posegraph::write_g2o_with_poses(&g, &poses, &a.output)?;
     println!(
         "{} initialization of {} ({} vertices) in {:.4} s -> {}",
         a.method.name(),

@@ -473,7 +473,7 @@ pub(crate) fn run(a: SolveArgs) -> CmdResult {
         return not_ok(summary, "failed", why);
     }
     if let Some(out) = &a.output {
-        posegraph::write_g2o(&g.with_poses(&poses), out)?;
+        posegraph::write_g2o_with_poses(&g, &poses, out)?;
     }
     // Every solver's estimate in both objectives, so solvers compare on them too.
     summary["cost_se2"] = json!(pudq_pgo::objective(&g, &poses, InformationModel::Se2)?);

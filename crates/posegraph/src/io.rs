@@ -449,10 +449,23 @@ fn write_short_decimal(x: f64, out: &mut Vec<u8>) -> bool {
 
 /// Writes a graph as g2o 2D (`VERTEX_SE2`, `EDGE_SE2`, `FIX`) with the original vertex ids. Implied
 /// vertices (no pose) get no `VERTEX_SE2` line, so an edge-only file is written back edge-only.
-pub fn write_g2o_to(graph: &PoseGraph, mut w: impl Write) -> std::io::Result<()> {
+pub fn write_g2o_to(graph: &PoseGraph, w: impl Write) -> std::io::Result<()> {
+    write_lines(graph, None, w)
+}
+
+/// [`write_g2o_to`] with `poses` (one per vertex, all written) instead of the graph's own, as
+/// `graph.with_poses(poses)` would be written, without copying the graph (at 10^6 poses 256 MB).
+fn write_lines(
+    graph: &PoseGraph,
+    poses: Option<&[Pose2]>,
+    mut w: impl Write,
+) -> std::io::Result<()> {
     let mut l = LineWriter::new();
-    for v in graph.vertices.iter().filter(|v| v.declared) {
-        let p = &v.pose;
+    let vertices = graph.vertices.iter().enumerate();
+    for (v, p) in vertices.filter_map(|(k, v)| match poses {
+        Some(p) => Some((v, &p[k])),
+        None => v.declared.then_some((v, &v.pose)),
+    }) {
         l.tag("VERTEX_SE2")
             .int(v.id)
             .float(p.x)
@@ -482,12 +495,36 @@ pub fn write_g2o_to(graph: &PoseGraph, mut w: impl Write) -> std::io::Result<()>
 
 /// Writes a graph to a g2o file, atomically (temporary file + rename).
 pub fn write_g2o(graph: &PoseGraph, path: impl AsRef<Path>) -> Result<(), GraphError> {
-    let path = path.as_ref();
+    write_file(graph, None, path.as_ref())
+}
+
+/// [`write_g2o`] of `graph.with_poses(poses)`, without copying the graph.
+pub fn write_g2o_with_poses(
+    graph: &PoseGraph,
+    poses: &[Pose2],
+    path: impl AsRef<Path>,
+) -> Result<(), GraphError> {
+    if poses.len() != graph.vertices.len() {
+        return Err(GraphError::Mismatch(format!(
+            "{}: {} poses for {} vertices",
+            path.as_ref().display(),
+            poses.len(),
+            graph.vertices.len()
+        )));
+    }
+    write_file(graph, Some(poses), path.as_ref())
+}
+
+fn write_file(graph: &PoseGraph, poses: Option<&[Pose2]>, path: &Path) -> Result<(), GraphError> {
     let io_err = |source| GraphError::Io {
         path: path.display().to_string(),
         source,
     };
-    if graph.vertices.iter().any(|v| !v.pose.is_finite()) {
+    let finite = match poses {
+        Some(p) => p.iter().all(Pose2::is_finite),
+        None => graph.vertices.iter().all(|v| v.pose.is_finite()),
+    };
+    if !finite {
         return Err(GraphError::Mismatch(format!(
             "{}: refusing to write non-finite poses",
             path.display()
@@ -499,8 +536,9 @@ pub fn write_g2o(graph: &PoseGraph, path: impl AsRef<Path>) -> Result<(), GraphE
     let tmp = path.with_file_name(tmp_name);
     {
         let f = std::fs::File::create(&tmp).map_err(io_err)?;
-        let mut w = std::io::BufWriter::new(f);
-        let written = write_g2o_to(graph, &mut w).and_then(|_| w.flush());
+        // 1 MB per system call instead of 8 KB (a 10^6-pose estimate is 470 MB).
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+        let written = write_lines(graph, poses, &mut w).and_then(|_| w.flush());
         if let Err(e) = written {
             drop(w);
             let _ = std::fs::remove_file(&tmp);

@@ -19,7 +19,7 @@ pub use init::{
     InitMethod, ScaleReference, chordal_initialization, initialize, odometry_initialization,
     random_initialization,
 };
-pub use io::{ReadOptions, parse_g2o, read_g2o, write_g2o, write_g2o_to};
+pub use io::{ReadOptions, parse_g2o, read_g2o, write_g2o, write_g2o_to, write_g2o_with_poses};
 pub use metrics::{Metrics, align_rigid, ate, evaluate, rpe_e, rpe_l};
 
 /// Location of the published Table I datasets (`../shared/datasets/planar_pgo` beside the workspace

@@ -452,9 +452,30 @@ fn edge_only_files_imply_their_vertices() {
     let s = String::from_utf8(out).unwrap();
     assert!(!s.contains("VERTEX"), "{s}");
     assert_eq!(parse(&s).unwrap(), g);
-    // With poses (an estimate), every vertex is declared.
-    let est = g.with_poses(&posegraph::odometry_initialization(&g));
+    // With poses (an estimate), every vertex is declared; written without the copy, the file is
+    // the copy's byte for byte.
+    let poses = posegraph::odometry_initialization(&g);
+    let est = g.with_poses(&poses);
     assert_eq!(est.num_implied(), 0);
+    let dir = std::env::temp_dir().join(format!("pgo-io-poses-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (copied, direct) = (dir.join("copied.g2o"), dir.join("direct.g2o"));
+    posegraph::write_g2o(&est, &copied).unwrap();
+    posegraph::write_g2o_with_poses(&g, &poses, &direct).unwrap();
+    let written = std::fs::read(&direct).unwrap();
+    assert_eq!(written, std::fs::read(&copied).unwrap());
+    assert!(
+        String::from_utf8(written)
+            .unwrap()
+            .contains("VERTEX_SE2 7 0 0 0")
+    );
+    let err = posegraph::write_g2o_with_poses(&g, &poses[1..], &direct).unwrap_err();
+    assert!(err.to_string().contains("3 poses for 4 vertices"), "{err}");
+    let mut bad = poses.clone();
+    bad[1].x = f64::NAN;
+    let err = posegraph::write_g2o_with_poses(&g, &bad, &direct).unwrap_err();
+    assert!(err.to_string().contains("non-finite"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
     // TORO too.
     let toro = parse("EDGE2 4 5 1 0 0 10 1 20 30 2 3\n").unwrap();
     assert_eq!(toro.num_vertices(), 2);
