@@ -120,7 +120,7 @@ fn main() -> ExitCode {
 /// (reading, the chordal initialization, the multigrid's first build) faults in fresh zeroed
 /// pages where the previous phase's were just given back: 2.0e6 page faults for a 3.7 GB peak at
 /// 10^6 poses, 22,000 for a 64 MB peak in SE-Sync on city10000_1. Where first touching memory is
-/// slow (the virtual machines measured in README, "Large maps") that is seconds of wall time.
+/// slow (the virtual machines measured in docs/large-maps.md) that is seconds of wall time.
 fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     if std::env::var_os("GLIBC_TUNABLES").is_none() {

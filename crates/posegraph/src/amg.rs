@@ -9,7 +9,7 @@
 //! is the preconditioner: symmetric and positive definite, as preconditioned CG requires.
 //! [`Amg::rebuild`] recomputes the values for a new matrix of the same pattern on the kept structure.
 //! Every level's matrix is a [`SymBsr`], its diagonal and strict lower triangle alone.
-//! Measured as PUDQ-RTR's tCG preconditioner: README, "Large maps".
+//! Measured as PUDQ-RTR's tCG preconditioner: docs/large-maps.md.
 
 use nalgebra::{DMatrix, SMatrix, SVector};
 

@@ -104,7 +104,7 @@ pub const LAG_MAX_INNER: usize = 2;
 /// more than this (radians) since the point it was computed at: at the end of a solve, where the
 /// map no longer moves. (The cost's change does not tell: a bending of the whole map moves poses by
 /// 6.5e-4 rad for 4.6e-8 of the cost at 10^6 poses, and a hierarchy kept across it took 15 tCG
-/// steps for a step that barely lowered the gradient.) See README, "Large maps", session 19.
+/// steps for a step that barely lowered the gradient.) See docs/large-maps.md, session 19.
 pub const AMG_KEEP_MAX_ROTATION: f64 = 1e-4;
 
 /// Settings of PUDQ-RTR: the trust-region parameters (paper defaults) and the modelling choices.
@@ -112,7 +112,7 @@ pub const AMG_KEEP_MAX_ROTATION: f64 = 1e-4;
 pub struct PgoSettings {
     /// RTR / tCG parameters; defaults are the paper's (`eps_g = 1e-2`, `Delta_0 = 100`,
     /// `Delta_bar = 1e6`, `rho' = 1e-2`, `kappa = 0.05`, `theta = 0.25`), with tCG's finishing
-    /// target on ([`rtr::Settings::tcg_finish`]; measured in README, "Large maps", session 19).
+    /// target on ([`rtr::Settings::tcg_finish`]; measured in docs/large-maps.md, session 19).
     pub rtr: rtr::Settings,
     /// Information reading. Default: [`InformationModel::Se2`].
     pub information: InformationModel,
