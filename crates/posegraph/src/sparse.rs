@@ -189,7 +189,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
     /// Builds the pattern and its symbolic Cholesky factorization.
     pub fn build(self) -> Result<BlockPattern<B>, String> {
         let n = self.nblocks * B;
-        let (symbolic, _) = unpermuted_pattern::<B>(self.nblocks, &self.pairs)?;
+        let symbolic = lower_pattern::<B>(self.nblocks, &self.pairs);
         let params = faer::sparse::linalg::cholesky::CholeskySymbolicParams {
             // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
             // (2x2 blocks) factors in 11 ms less; Grid1000 and M3500 stay simplicial, where
@@ -388,6 +388,44 @@ fn unpermuted_pattern<const B: usize>(
         }
     }
     SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(|e| format!("{e:?}"))
+}
+
+/// The pattern of [`unpermuted_pattern`] (rows sorted, repeated pairs once), made by two counting
+/// sorts of the block pairs in linear time where faer's `try_new_from_indices` sorts every scalar
+/// index pair (2.8 ms of a 0.15 s city10000_1 process).
+fn lower_pattern<const B: usize>(
+    nblocks: usize,
+    pairs: &[(usize, usize)],
+) -> SymbolicSparseColMat<usize> {
+    let all: Vec<usize> = (0..pairs.len()).collect();
+    let by_row = counting_sort(&all, nblocks, |s| pairs[s].0);
+    let sorted = counting_sort(&by_row, nblocks, |s| pairs[s].1);
+    // Each block column's distinct block rows, ascending (its diagonal block first, as row >= col).
+    let mut block_ptr = vec![0usize; nblocks + 1];
+    let mut block_rows: Vec<usize> = Vec::with_capacity(sorted.len());
+    let mut last = None;
+    for &s in &sorted {
+        if last != Some(pairs[s]) {
+            last = Some(pairs[s]);
+            block_rows.push(pairs[s].0);
+            block_ptr[pairs[s].1 + 1] += 1;
+        }
+    }
+    (0..nblocks).for_each(|b| block_ptr[b + 1] += block_ptr[b]);
+    let n = nblocks * B;
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::with_capacity(block_rows.len() * B * B);
+    col_ptr.push(0);
+    for cb in 0..nblocks {
+        for c in 0..B {
+            for &rb in &block_rows[block_ptr[cb]..block_ptr[cb + 1]] {
+                let r0 = if rb == cb { c } else { 0 };
+                row_idx.extend((r0..B).map(|r| rb * B + r));
+            }
+            col_ptr.push(row_idx.len());
+        }
+    }
+    SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx)
 }
 
 /// `items` stably sorted by `key` (below `buckets`).
@@ -1548,6 +1586,33 @@ mod tests {
                 "{simplicial} {ordering:?}"
             );
         }
+    }
+
+    /// The linear-time pattern is faer's own from the scalar index pairs: every diagonal block,
+    /// pairs in a scrambled order, some pushed twice (once reversed), for 1x1 to 3x3 blocks.
+    fn lower_pattern_case<const B: usize>() {
+        let side = 12;
+        let mut builder = BlockPatternBuilder::<B>::new(side * side);
+        let mut pairs = grid_pairs(side, true);
+        pairs.reverse();
+        pairs.rotate_left(37);
+        let repeated: Vec<_> = pairs.iter().step_by(7).map(|&(a, c)| (c, a)).collect();
+        pairs.extend(repeated);
+        for &(a, c) in &pairs {
+            builder.push_off_diagonal(a, c);
+        }
+        let fast = lower_pattern::<B>(builder.nblocks, &builder.pairs);
+        let (sorted, _) = unpermuted_pattern::<B>(builder.nblocks, &builder.pairs).unwrap();
+        assert_eq!(fast.as_ref().col_ptr(), sorted.as_ref().col_ptr(), "B = {B}");
+        assert_eq!(fast.as_ref().row_idx(), sorted.as_ref().row_idx(), "B = {B}");
+        assert_eq!(fast.as_ref().col_nnz(), None);
+    }
+
+    #[test]
+    fn the_counting_sort_pattern_is_faers_sorted_pattern() {
+        lower_pattern_case::<1>();
+        lower_pattern_case::<2>();
+        lower_pattern_case::<3>();
     }
 
     #[test]
