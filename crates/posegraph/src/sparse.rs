@@ -1603,8 +1603,16 @@ mod tests {
         }
         let fast = lower_pattern::<B>(builder.nblocks, &builder.pairs);
         let (sorted, _) = unpermuted_pattern::<B>(builder.nblocks, &builder.pairs).unwrap();
-        assert_eq!(fast.as_ref().col_ptr(), sorted.as_ref().col_ptr(), "B = {B}");
-        assert_eq!(fast.as_ref().row_idx(), sorted.as_ref().row_idx(), "B = {B}");
+        assert_eq!(
+            fast.as_ref().col_ptr(),
+            sorted.as_ref().col_ptr(),
+            "B = {B}"
+        );
+        assert_eq!(
+            fast.as_ref().row_idx(),
+            sorted.as_ref().row_idx(),
+            "B = {B}"
+        );
         assert_eq!(fast.as_ref().col_nnz(), None);
     }
 
