@@ -1,9 +1,10 @@
 //! Large maps: a constant-density city of 10^5 poses (`PGO_BENCH_LARGE_N` overrides the size; CI
-//! runs each benchmark once at 1,000 poses with `--test` and times nothing). The Gauss-Newton factorization of PUDQ-RTR at the chordal estimate
-//! (the symbolic analysis, whose METIS ordering the process caches after the first sample, and one
-//! numeric refactorization), and one whole PUDQ-RTR solve from the chordal estimate; the same for
-//! the multigrid preconditioner (one recomputation of the hierarchy, one V-cycle, one solve), on the
-//! problem renumbered as `pudq_pgo::solve` does for it; and one LM-SE2 solve with each linear solver.
+//! runs each benchmark once at 1,000 poses with `--test` and times nothing). The Gauss-Newton
+//! factorization of PUDQ-RTR at the chordal estimate (the symbolic analysis, whose METIS ordering
+//! the process caches after the first sample, and one numeric refactorization), and one whole
+//! PUDQ-RTR solve from the chordal estimate; the same for the multigrid preconditioner (one
+//! recomputation of the hierarchy, one V-cycle, one solve), on the problem renumbered as
+//! `pudq_pgo::solve` does for it; and one LM-SE2 solve with each linear solver.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pudq_pgo::{InformationModel, PgoSettings, Preconditioner, PudqPgo};

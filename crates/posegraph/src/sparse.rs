@@ -189,6 +189,12 @@ impl<const B: usize> BlockPatternBuilder<B> {
     /// Builds the pattern and its symbolic Cholesky factorization.
     pub fn build(self) -> Result<BlockPattern<B>, String> {
         let n = self.nblocks * B;
+        if let Some(&(r, c)) = self.pairs.iter().find(|p| p.0 >= self.nblocks) {
+            return Err(format!(
+                "block ({r}, {c}) outside a pattern of {} block rows",
+                self.nblocks
+            ));
+        }
         let symbolic = lower_pattern::<B>(self.nblocks, &self.pairs);
         let params = faer::sparse::linalg::cholesky::CholeskySymbolicParams {
             // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
@@ -392,7 +398,8 @@ fn unpermuted_pattern<const B: usize>(
 
 /// The pattern of [`unpermuted_pattern`] (rows sorted, repeated pairs once), made by two counting
 /// sorts of the block pairs in linear time where faer's `try_new_from_indices` sorts every scalar
-/// index pair (2.8 ms of a 0.15 s city10000_1 process).
+/// index pair (about 2.8 ms of a 0.15 s city10000_1 process). The pairs' rows are below `nblocks`
+/// (checked by the caller) and not below their columns.
 fn lower_pattern<const B: usize>(
     nblocks: usize,
     pairs: &[(usize, usize)],
@@ -1923,6 +1930,17 @@ mod tests {
         pat.factor(&v).unwrap().solve_in_place(&mut x);
         let r = &dense * nalgebra::DVector::from_vec(x) - nalgebra::DVector::from_vec(rhs);
         assert!(r.amax() < 1e-12, "{}", r.amax());
+    }
+
+    #[test]
+    fn a_block_outside_the_pattern_is_an_error_not_a_panic() {
+        let mut b = BlockPatternBuilder::<3>::new(2);
+        b.pairs.push((2, 0));
+        let e = b.build().err().expect("a block row past the pattern");
+        assert!(
+            e.contains("block (2, 0) outside a pattern of 2 block rows"),
+            "{e}"
+        );
     }
 
     #[test]
