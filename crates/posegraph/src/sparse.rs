@@ -195,7 +195,8 @@ impl<const B: usize> BlockPatternBuilder<B> {
                 self.nblocks
             ));
         }
-        let symbolic = lower_pattern::<B>(self.nblocks, &self.pairs);
+        let sorted = slots_by_column(self.nblocks, &self.pairs);
+        let symbolic = lower_pattern::<B>(self.nblocks, &self.pairs, &sorted);
         let params = faer::sparse::linalg::cholesky::CholeskySymbolicParams {
             // Supernodal from half faer's default flop-per-entry ratio: city10000's chordal system
             // (2x2 blocks) factors in 11 ms less; Grid1000 and M3500 stay simplicial, where
@@ -233,7 +234,7 @@ impl<const B: usize> BlockPatternBuilder<B> {
             )
         }
         .map_err(|e| format!("{e:?}"))?;
-        let assembly = Assembly::new::<B>(self.nblocks, &self.pairs, &llt);
+        let assembly = Assembly::new::<B>(self.nblocks, &self.pairs, &sorted, &llt);
         Ok(BlockPattern {
             nblocks: self.nblocks,
             pairs: self.pairs,
@@ -267,20 +268,17 @@ impl Assembly {
     const MIRRORED: usize = 1 << (usize::BITS - 1);
 
     /// The plan for a pattern of `B x B` blocks `pairs` (in slot order, `(row, col)` with `row >=
-    /// col`; values laid out by [`slot_offsets`]) under `llt`'s ordering.
+    /// col`; values laid out by [`slot_offsets`]) under `llt`'s ordering; `sorted` is
+    /// [`slots_by_column`]: within each scalar column faer's unpermuted order is the slots' rows
+    /// in turn.
     fn new<const B: usize>(
         nblocks: usize,
         pairs: &[(usize, usize)],
+        sorted: &[usize],
         llt: &SymbolicCholesky<usize>,
     ) -> Self {
         use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
         let (offsets, _) = slot_offsets::<B>(pairs);
-        // The slots by block column, then block row, repeated pairs in slot order (two stable
-        // counting sorts): within each scalar column faer's unpermuted order is then the slots'
-        // rows in turn.
-        let all: Vec<usize> = (0..pairs.len()).collect();
-        let by_row = counting_sort(&all, nblocks, |s| pairs[s].0);
-        let sorted = counting_sort(&by_row, nblocks, |s| pairs[s].1);
         // Runs of one pair (repeated pairs share a run), in that order.
         let mut runs: Vec<(usize, usize)> = Vec::with_capacity(sorted.len());
         for (k, &s) in sorted.iter().enumerate() {
@@ -399,19 +397,17 @@ fn unpermuted_pattern<const B: usize>(
 /// The pattern of [`unpermuted_pattern`] (rows sorted, repeated pairs once), made by two counting
 /// sorts of the block pairs in linear time where faer's `try_new_from_indices` sorts every scalar
 /// index pair (about 2.8 ms of a 0.15 s city10000_1 process). The pairs' rows are below `nblocks`
-/// (checked by the caller) and not below their columns.
+/// (checked by the caller) and not below their columns; `sorted` is [`slots_by_column`].
 fn lower_pattern<const B: usize>(
     nblocks: usize,
     pairs: &[(usize, usize)],
+    sorted: &[usize],
 ) -> SymbolicSparseColMat<usize> {
-    let all: Vec<usize> = (0..pairs.len()).collect();
-    let by_row = counting_sort(&all, nblocks, |s| pairs[s].0);
-    let sorted = counting_sort(&by_row, nblocks, |s| pairs[s].1);
     // Each block column's distinct block rows, ascending (its diagonal block first, as row >= col).
     let mut block_ptr = vec![0usize; nblocks + 1];
     let mut block_rows: Vec<usize> = Vec::with_capacity(sorted.len());
     let mut last = None;
-    for &s in &sorted {
+    for &s in sorted {
         if last != Some(pairs[s]) {
             last = Some(pairs[s]);
             block_rows.push(pairs[s].0);
@@ -433,6 +429,14 @@ fn lower_pattern<const B: usize>(
         }
     }
     SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx)
+}
+
+/// The slots of `pairs` by block column, then block row, repeated pairs in slot order (two stable
+/// counting sorts).
+fn slots_by_column(nblocks: usize, pairs: &[(usize, usize)]) -> Vec<usize> {
+    let all: Vec<usize> = (0..pairs.len()).collect();
+    let by_row = counting_sort(&all, nblocks, |s| pairs[s].0);
+    counting_sort(&by_row, nblocks, |s| pairs[s].1)
 }
 
 /// `items` stably sorted by `key` (below `buckets`).
@@ -1608,7 +1612,8 @@ mod tests {
         for &(a, c) in &pairs {
             builder.push_off_diagonal(a, c);
         }
-        let fast = lower_pattern::<B>(builder.nblocks, &builder.pairs);
+        let sorted_slots = slots_by_column(builder.nblocks, &builder.pairs);
+        let fast = lower_pattern::<B>(builder.nblocks, &builder.pairs, &sorted_slots);
         let (sorted, _) = unpermuted_pattern::<B>(builder.nblocks, &builder.pairs).unwrap();
         assert_eq!(
             fast.as_ref().col_ptr(),
